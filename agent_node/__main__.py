@@ -1,0 +1,3 @@
+from agent_node.node import main
+
+raise SystemExit(main())

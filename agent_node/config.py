@@ -1,0 +1,56 @@
+"""The learner's hyperparameters, in the order of the paper's Table 2, with its per-task values."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+# Table 2 values that differ between tasks: (b̄, l_π, l_λ, l_α). Other tasks take Formation's.
+TABLE2_PER_TASK = {
+    "aggregation": (0.0, 3e-4, 3e-5, 3e-4),
+    "swapping": (0.0, 4e-4, 2e-5, 4e-4),
+    "formation": (2.0, 4e-4, 3e-5, 4e-4),
+    "formation3d": (2.0, 4e-4, 3e-5, 4e-4),
+}
+
+
+@dataclass
+class LearnerConfig:
+    """Hyperparameters of one DPDAC-ER agent (Table 2). ``None`` means: the task's Table 2 value."""
+
+    cost_threshold: float | None = field(default=None, metadata={"help": "undiscounted cost threshold b̄"})
+    lr_q: float = field(default=5e-3, metadata={"help": "critic learning rate l_Q"})
+    lr_pi: float | None = field(default=None, metadata={"help": "actor learning rate l_π"})
+    lr_lambda: float | None = field(default=None, metadata={"help": "dual learning rate l_λ"})
+    lr_alpha: float | None = field(default=None, metadata={"help": "temperature learning rate l_α (= l_π)"})
+    gamma: float = field(default=0.95, metadata={"help": "discount factor γ"})
+    tau: float = field(default=0.01, metadata={"help": "target smoothing coefficient τ"})
+    log_lambda_init: float = field(default=0.5, metadata={"help": "initial log λ_i"})
+    log_alpha_init: float = field(default=0.0, metadata={"help": "initial log α_i"})
+    target_entropy: float = field(default=-2.0, metadata={"help": "target entropy H_0"})
+    buffer_size: int = field(default=500_000, metadata={"help": "replay buffer size |B_i| (transitions)"})
+    batch_size: int = field(default=256, metadata={"help": "batch size |D_i|; training starts once B_i holds it"})
+    gradient_steps: int = field(default=1, metadata={"help": "gradient steps per episode (paper: 1)"})
+    hidden: int = field(default=128, metadata={"help": "hidden units of the actor's and critics' two layers"})
+    safe: bool = field(default=True, metadata={"help": "cost critic and λ (off: no constraint)"})
+    entropy: bool = field(default=True, metadata={"help": "entropy regularisation with learned α (off: α = 0)"})
+    checkpoint_every: int = field(default=50, metadata={"help": "write a checkpoint every K episodes (0: only at the end)"})
+    digest_size: int = field(default=256, metadata={"help": "length of the parameter sketch sent to the monitor"})
+
+    def resolved(self, task: str) -> "LearnerConfig":
+        b, lr_pi, lr_lambda, lr_alpha = TABLE2_PER_TASK.get(task, TABLE2_PER_TASK["formation"])
+        out = LearnerConfig(**vars(self))
+        out.cost_threshold = b if self.cost_threshold is None else self.cost_threshold
+        out.lr_pi = lr_pi if self.lr_pi is None else self.lr_pi
+        out.lr_lambda = lr_lambda if self.lr_lambda is None else self.lr_lambda
+        out.lr_alpha = (out.lr_pi if self.lr_pi is not None else lr_alpha) if self.lr_alpha is None else self.lr_alpha
+        return out
+
+    def validate(self) -> None:
+        if self.batch_size < 1 or self.buffer_size < self.batch_size:
+            raise ValueError("need 1 <= batch_size <= buffer_size")
+        if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:
+            raise ValueError("need 0 < gamma < 1 and 0 <= tau <= 1")
+
+
+def discounted_threshold(b_bar: float, gamma: float, episode_length: int) -> float:
+    """b = (1 - γ^L) b̄ / ((1 - γ) L): the per-step discounted threshold from the undiscounted one."""
+    return (1.0 - gamma ** episode_length) * b_bar / ((1.0 - gamma) * episode_length)

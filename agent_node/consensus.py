@@ -1,0 +1,40 @@
+"""One consensus step x_i <- Σ_j w(i,j) x_j over N_i ∪ {i} (Algorithm 1, lines 20-31). Pure numpy."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def mix(own: dict[str, np.ndarray], received: dict[int, dict[str, np.ndarray]], weights: dict[int, float],
+        self_weight: float) -> tuple[dict[str, np.ndarray], float]:
+    """Weighted average of own and neighbours' parameter vectors.
+
+    A neighbour in ``weights`` whose vectors are missing from ``received`` is a failed link: its weight goes
+    to self, so the row stays stochastic. Returns the mixed vectors and the self weight actually used."""
+    w_self = self_weight + sum(w for j, w in weights.items() if j not in received)
+    out = {}
+    for name, x in own.items():
+        acc = w_self * x.astype(np.float64)
+        for j, params in received.items():
+            acc += weights[j] * params[name].astype(np.float64)
+        out[name] = acc.astype(x.dtype)
+    return out, w_self
+
+
+class Sketch:
+    """A fixed linear count-sketch of a parameter vector: d = Σ_p s_p x_p e_{h(p)}. Every agent uses the same
+    (h, s), so ‖d_i - d̄‖ estimates ‖x_i - x̄‖ and follows the same consensus recursion exactly."""
+
+    def __init__(self, length: int, size: int, seed: int = 20240501):
+        rng = np.random.default_rng(seed)
+        self.bucket = rng.integers(0, size, length)
+        self.sign = rng.choice(np.array([-1.0, 1.0]), length)
+        self.size = size
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return np.bincount(self.bucket, weights=self.sign * x, minlength=self.size).astype(np.float32)
+
+
+def disagreement(vectors: np.ndarray) -> float:
+    """max_i ‖x_i - x̄‖ over the rows of ``vectors``."""
+    vectors = np.asarray(vectors, dtype=np.float64)
+    return float(np.linalg.norm(vectors - vectors.mean(axis=0), axis=1).max()) if len(vectors) else 0.0

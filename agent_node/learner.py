@@ -1,0 +1,192 @@
+"""One agent's DPDAC-ER learner: acting (``act``) apart from learning (``update``) and consensus vectors.
+
+The three switches of Table 1 configure it: ``safe`` (cost critic and λ), ``entropy`` (learned α, else α=0);
+the decentralized part (consensus) is done by the node with ``consensus_vectors``/``load_consensus_vectors``.
+"""
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import torch
+from torch.nn.utils import parameters_to_vector, vector_to_parameters
+
+from agent_node.config import LearnerConfig, discounted_threshold
+from agent_node.consensus import Sketch
+from agent_node.losses import actor_loss, critic_loss, critic_targets, dual_loss, temperature_loss
+from agent_node.networks import GaussianActor, MLPCritic
+
+CONSENSUS_GROUPS = ("critic_r", "critic_c", "actor", "lambda")
+
+
+def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
+    """ω̄ <- τ ω + (1 - τ) ω̄ (Algorithm 1, line 17)."""
+    with torch.no_grad():
+        for t, s in zip(target.parameters(), source.parameters()):
+            t.mul_(1.0 - tau).add_(s, alpha=tau)
+
+
+class Learner:
+    def __init__(self, *, agent: int, n_agents: int, obs_dim: int, act_dim: int, cfg: LearnerConfig,
+                 episode_length: int, seed: int):
+        self.agent, self.n_agents, self.cfg = agent, n_agents, cfg
+        torch.manual_seed(seed)
+        self.actor = GaussianActor(obs_dim, act_dim, cfg.hidden)
+        self.q1 = MLPCritic(n_agents, obs_dim, act_dim, cfg.hidden)
+        self.q2 = MLPCritic(n_agents, obs_dim, act_dim, cfg.hidden)
+        self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
+        self.critic_r_opt = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr_q)
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_pi)
+        self.log_alpha = torch.tensor([cfg.log_alpha_init if cfg.entropy else -math.inf], requires_grad=cfg.entropy)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha) if cfg.entropy else None
+        if cfg.safe:
+            self.qc = MLPCritic(n_agents, obs_dim, act_dim, cfg.hidden)
+            self.qc_target = copy.deepcopy(self.qc)
+            self.critic_c_opt = torch.optim.Adam(self.qc.parameters(), lr=cfg.lr_q)
+            self.log_lambda = torch.tensor([cfg.log_lambda_init], requires_grad=True)
+            self.lambda_opt = torch.optim.Adam([self.log_lambda], lr=cfg.lr_lambda)
+        else:
+            self.qc = self.qc_target = self.critic_c_opt = self.log_lambda = self.lambda_opt = None
+        self.threshold = discounted_threshold(cfg.cost_threshold, cfg.gamma, episode_length)
+        self.updates = 0
+        self._sketch: Sketch | None = None
+
+    @property
+    def alpha(self) -> float:
+        return float(self.log_alpha.detach().exp()) if self.cfg.entropy else 0.0
+
+    @property
+    def lam(self) -> float:
+        return float(self.log_lambda.detach().exp()) if self.cfg.safe else 0.0
+
+    # --- acting -------------------------------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs_i: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        obs = torch.as_tensor(obs_i, dtype=torch.float32).unsqueeze(0)
+        a = self.actor.deterministic(obs) if deterministic else self.actor.sample(obs)[0]
+        return a.squeeze(0).numpy().astype(np.float32)
+
+    # --- learning -----------------------------------------------------------------------------------------
+    def _policy_all(self, obs_BND: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Every agent's action from agent i's own policy (policy sharing): a (B,N,A), log π (B,N)."""
+        return self.actor.sample(obs_BND)
+
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        """One gradient step of (13)-(16) and the soft target update on a batch from B_i."""
+        obs = torch.as_tensor(batch["obs"])
+        act = torch.as_tensor(batch["act"])
+        next_obs = torch.as_tensor(batch["next_obs"])
+        reward = torch.as_tensor(batch["reward"])
+        cost = torch.as_tensor(batch["cost"])
+        term = torch.as_tensor(batch["terminated"])
+        i, alpha, lam = self.agent, self.alpha, self.lam
+        stats: dict[str, float] = {}
+
+        with torch.no_grad():
+            a_next, logp_next = self._policy_all(next_obs)
+            qc_next = self.qc_target(next_obs, a_next) if self.cfg.safe else None
+            y_r, y_c = critic_targets(reward, cost, term, self.q1_target(next_obs, a_next),
+                                      self.q2_target(next_obs, a_next), qc_next, logp_next[:, i], alpha,
+                                      self.cfg.gamma, self.n_agents)
+        loss_r = critic_loss(self.q1(obs, act), y_r) + critic_loss(self.q2(obs, act), y_r)
+        self.critic_r_opt.zero_grad()
+        loss_r.backward()
+        self.critic_r_opt.step()
+        stats["loss_critic_r"] = float(loss_r)
+        if self.cfg.safe:
+            qc_buffer = self.qc(obs, act)
+            loss_c = critic_loss(qc_buffer, y_c)
+            self.critic_c_opt.zero_grad()
+            loss_c.backward()
+            self.critic_c_opt.step()
+            stats["loss_critic_c"] = float(loss_c)
+
+        a_new, logp_new = self._policy_all(obs)
+        q_r = torch.min(self.q1(obs, a_new), self.q2(obs, a_new))
+        q_c = self.qc(obs, a_new) if self.cfg.safe else None
+        loss_pi = actor_loss(logp_new.sum(1), q_r, q_c, alpha, lam)
+        self.actor_opt.zero_grad()
+        loss_pi.backward()
+        self.actor_opt.step()
+        stats["loss_actor"] = float(loss_pi)
+
+        if self.cfg.safe:
+            with torch.no_grad():
+                qc_buffer = self.qc(obs, act)
+            loss_d = dual_loss(self.log_lambda.exp(), qc_buffer, self.threshold)
+            self.lambda_opt.zero_grad()
+            loss_d.backward()
+            self.lambda_opt.step()
+            stats["loss_dual"] = float(loss_d)
+            stats["qc_mean"] = float(qc_buffer.mean())
+        if self.cfg.entropy:
+            loss_a = temperature_loss(self.log_alpha, logp_new[:, i], self.cfg.target_entropy)
+            self.alpha_opt.zero_grad()
+            loss_a.backward()
+            self.alpha_opt.step()
+            stats["loss_alpha"] = float(loss_a)
+        stats["entropy"] = float(-logp_new[:, i].mean())
+
+        soft_update(self.q1_target, self.q1, self.cfg.tau)
+        soft_update(self.q2_target, self.q2, self.cfg.tau)
+        if self.cfg.safe:
+            soft_update(self.qc_target, self.qc, self.cfg.tau)
+        self.updates += 1
+        return stats
+
+    # --- consensus ----------------------------------------------------------------------------------------
+    def _groups(self) -> dict[str, list[torch.nn.Parameter]]:
+        groups = {"critic_r": [*self.q1.parameters(), *self.q2.parameters()], "actor": list(self.actor.parameters())}
+        if self.cfg.safe:
+            groups["critic_c"] = list(self.qc.parameters())
+        return groups
+
+    def consensus_vectors(self) -> dict[str, np.ndarray]:
+        """(ω^r, ω^c, θ, λ) as flat float32 vectors. λ itself is averaged, as in Algorithm 1 (not log λ)."""
+        with torch.no_grad():
+            out = {name: parameters_to_vector(ps).numpy().astype(np.float32).copy()
+                   for name, ps in self._groups().items()}
+            if self.cfg.safe:
+                out["lambda"] = np.array([self.lam], np.float32)
+        return out
+
+    def consensus_shapes(self) -> dict[str, tuple[int, ...]]:
+        return {name: v.shape for name, v in self.consensus_vectors().items()}
+
+    def load_consensus_vectors(self, vectors: dict[str, np.ndarray]) -> None:
+        with torch.no_grad():
+            for name, ps in self._groups().items():
+                vector_to_parameters(torch.as_tensor(np.array(vectors[name], np.float32)), ps)
+            if self.cfg.safe:
+                self.log_lambda.fill_(math.log(max(float(vectors["lambda"][0]), 1e-8)))
+
+    def digest(self) -> np.ndarray:
+        flat = np.concatenate([v for _, v in sorted(self.consensus_vectors().items())])
+        if self._sketch is None:
+            self._sketch = Sketch(len(flat), self.cfg.digest_size)
+        return self._sketch(flat)
+
+    # --- checkpoints --------------------------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        nets = {"actor": self.actor, "q1": self.q1, "q2": self.q2, "q1_target": self.q1_target,
+                "q2_target": self.q2_target, "qc": self.qc, "qc_target": self.qc_target}
+        opts = {"critic_r_opt": self.critic_r_opt, "critic_c_opt": self.critic_c_opt, "actor_opt": self.actor_opt,
+                "alpha_opt": self.alpha_opt, "lambda_opt": self.lambda_opt}
+        state = {k: m.state_dict() for k, m in {**nets, **opts}.items() if m is not None}
+        state["log_alpha"] = self.log_alpha.detach().clone()
+        if self.cfg.safe:
+            state["log_lambda"] = self.log_lambda.detach().clone()
+        state["updates"] = self.updates
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        for name in ("actor", "q1", "q2", "q1_target", "q2_target", "qc", "qc_target", "critic_r_opt",
+                     "critic_c_opt", "actor_opt", "alpha_opt", "lambda_opt"):
+            if getattr(self, name) is not None:
+                getattr(self, name).load_state_dict(state[name])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+            if self.cfg.safe:
+                self.log_lambda.copy_(state["log_lambda"])
+        self.updates = int(state["updates"])

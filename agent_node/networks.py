@@ -1,0 +1,58 @@
+"""The actor and critic networks of one agent (section 5 and appendix J.1 of the paper)."""
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+
+
+def mlp(n_in: int, hidden: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(),
+                         nn.Linear(hidden, n_out))
+
+
+class GaussianActor(nn.Module):
+    """π_θ(a|o): two hidden layers of ``hidden`` ReLU units, then linear heads for the mean and log-std of a
+    Gaussian whose sample is squashed by tanh into [-1, 1]^A."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 128):
+        super().__init__()
+        self.body = nn.Sequential(nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
+        self.mean = nn.Linear(hidden, act_dim)
+        self.log_std = nn.Linear(hidden, act_dim)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.body(obs)
+        return self.mean(h), self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action and its log-probability (summed over action dimensions)."""
+        mean, log_std = self(obs)
+        u = mean + log_std.exp() * torch.randn_like(mean)
+        return torch.tanh(u), squashed_log_prob(u, mean, log_std)
+
+    def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self(obs)[0])
+
+
+def squashed_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
+    """log N(u; mean, std) - Σ log(1 - tanh(u)^2), the latter written stably as 2(log 2 - u - softplus(-2u))."""
+    gauss = -0.5 * ((u - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+    jacobian = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+    return (gauss - jacobian).sum(-1)
+
+
+class MLPCritic(nn.Module):
+    """Q(o, a) over every agent's observation and action, concatenated in agent order: (B, N, D), (B, N, A) -> (B,)."""
+
+    def __init__(self, n_agents: int, obs_dim: int, act_dim: int, hidden: int = 128):
+        super().__init__()
+        self.net = mlp(n_agents * (obs_dim + act_dim), hidden, 1)
+
+    def forward(self, obs_BND: torch.Tensor, act_BNA: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([obs_BND.flatten(1), act_BNA.flatten(1)], dim=1)
+        return self.net(x).squeeze(-1)

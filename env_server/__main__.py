@@ -1,0 +1,3 @@
+from env_server.server import main
+
+raise SystemExit(main())

@@ -1,0 +1,295 @@
+"""Environment server: serves one task (any PettingZoo ParallelEnv with per-agent ``infos[a]["cost"]``) as the
+step clock of the swarm, and is the rendezvous the other processes connect to.
+
+Per step it publishes the global observation (N×D) and the joint action that led to it, sends each agent its
+own reward and cost, and gathers the next actions with a timeout (a missing action becomes the zero action,
+counted). Between episodes it holds the barrier: episode e+1 starts when every live agent reported ready
+(or the barrier timeout passed). It never receives or holds parameters; agents' ready reports carry scalar
+statistics and a small parameter sketch, from which it logs the consensus disagreement.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import signal
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from zenoh import SampleKind
+
+from agent_node.consensus import disagreement
+from swarm_proto import keys
+from swarm_proto.config import RunConfig, read_section
+from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Reward, Step,
+                                  check_shape, decode, decode_any_sender, encode)
+from swarm_proto.session import BLOCK, Deadline, Inbox, NetConfig, open_session
+
+log = logging.getLogger("env")
+
+
+@dataclass
+class EnvConfig:
+    """What the env server serves."""
+
+    task_kwargs: str = field(default="", metadata={"help": "extra task arguments, e.g. 'size=0.05,max_cycles=25'"})
+
+
+def parse_task_kwargs(text: str) -> dict:
+    out = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, eq, value = part.partition("=")
+        if not eq:
+            raise ValueError(f"task argument {part!r} is not name=value")
+        for conv in (int, float):
+            try:
+                out[name] = conv(value)
+                break
+            except ValueError:
+                continue
+        else:
+            out[name] = {"true": True, "false": False}.get(value.lower(), value)
+    return out
+
+
+def make_task(run: RunConfig, env_cfg: EnvConfig):
+    from swarm_tasks import make_env
+    return make_env(run.task, n_agents=run.n_agents, max_cycles=run.episode_length,
+                    **parse_task_kwargs(env_cfg.task_kwargs))
+
+
+class EnvServer:
+    def __init__(self, run: RunConfig, net: NetConfig, env_cfg: EnvConfig, env=None):
+        self.run, self.net, self.rid = run, net, run.run_id
+        self.env = env if env is not None else make_task(run, env_cfg)
+        self.agents = list(self.env.possible_agents)
+        if len(self.agents) != run.n_agents:
+            raise ValueError(f"task has {len(self.agents)} agents, run has {run.n_agents}")
+        self.obs_dim = int(np.prod(self.env.observation_space(self.agents[0]).shape))
+        self.act_dim = int(np.prod(self.env.action_space(self.agents[0]).shape))
+        self.inbox = Inbox()
+        self.rejects = RejectCounter("env")
+        self.stopping = False
+        self.actions: dict[tuple[int, int, int], np.ndarray] = {}   # (episode, t, agent) -> action
+        self.ready: dict[int, dict[int, Ready]] = {}                   # episode -> agent -> report
+        self.alive: set[int] = set()
+        self.received = Counter()          # messages received per kind, to show nothing else ever arrives
+        self.max_payload = 0
+        self.missing_actions = 0
+
+    # --- inbound ------------------------------------------------------------------------------------------
+    def pump(self, timeout_s: float) -> None:
+        item = self.inbox.get(timeout_s)
+        if item is None:
+            return
+        tag, obj = item
+        self.received[tag] += 1
+        if tag == "alive":
+            try:
+                agent = keys.parse_alive_agent(self.rid, str(obj.key_expr))
+            except ValueError:
+                return
+            if obj.kind == SampleKind.PUT:
+                self.alive.add(agent)
+            else:
+                self.alive.discard(agent)
+                log.warning("agent %d left", agent)
+            return
+        payload = obj.payload.to_bytes() if obj.payload is not None else b""
+        self.max_payload = max(self.max_payload, len(payload))
+        key = str(obj.key_expr)
+        try:
+            if tag == "action":
+                agent = keys.parse_agent_key(self.rid, key, "action")
+                if agent >= self.run.n_agents:
+                    raise ProtocolError(Reject.SENDER, f"agent {agent} >= N")
+                msg = decode(payload, Action, self.rid, agent)
+                check_shape(msg.action, (self.act_dim,), "action")
+                slot = (msg.episode, msg.t, agent)
+                if slot in self.actions:
+                    raise ProtocolError(Reject.DUPLICATE, f"action {slot}")
+                if (msg.episode, msg.t) < self.clock:
+                    raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
+                self.actions[slot] = np.clip(msg.action, -1.0, 1.0)
+            elif tag == "ready":
+                query = obj
+                msg, sender = decode_any_sender(payload, Ready, self.rid)
+                if type(sender) is not int or not 0 <= sender < self.run.n_agents:
+                    raise ProtocolError(Reject.SENDER, f"ready from {sender!r}")
+                self.ready.setdefault(msg.episode, {})[sender] = msg
+                query.reply(keys.env_ready(self.rid), encode(
+                    Ack(episode=self.next_episode, n_agents=self.run.n_agents, obs_dim=self.obs_dim,
+                        act_dim=self.act_dim), self.rid, "env"), congestion_control=BLOCK)
+        except ProtocolError as err:
+            self.rejects.add(err, key)
+            if tag == "ready":
+                obj.reply_err(str(err).encode())
+        finally:
+            if tag == "ready":
+                obj.drop()  # the query ends now, not when the object happens to be collected
+
+    def wait_until(self, done, timeout_s: float) -> bool:
+        deadline = Deadline(timeout_s)
+        while not done():
+            if self.stopping or deadline.expired():
+                return done()
+            self.pump(min(deadline.left(), 0.2))
+        return True
+
+    # --- the episode loop -----------------------------------------------------------------------------
+    def barrier(self, episode: int, timeout_s: float) -> dict[int, Ready]:
+        """Wait until every live agent (all N before the first episode) is ready for ``episode``."""
+        def all_in() -> bool:
+            got = self.ready.get(episode, {})
+            expected = set(range(self.run.n_agents)) if episode == 0 else self.alive
+            return len(got) >= 1 and expected <= set(got)
+        self.wait_until(all_in, timeout_s)
+        return self.ready.pop(episode, {})
+
+    def gather(self, episode: int, t: int) -> tuple[np.ndarray, int]:
+        expected = [i for i in self.playing if i in self.alive or episode == self.first_episode]
+        self.wait_until(lambda: all((episode, t, i) in self.actions for i in expected), self.net.action_timeout_s)
+        joint = np.zeros((self.run.n_agents, self.act_dim), np.float32)
+        missing = 0
+        for i in range(self.run.n_agents):
+            a = self.actions.pop((episode, t, i), None)
+            if a is None:
+                missing += 1
+            else:
+                joint[i] = a
+        return joint, missing
+
+    def stacked(self, obs: dict) -> np.ndarray:
+        return np.stack([np.asarray(obs[a], np.float32).reshape(-1) for a in self.agents])
+
+    def play_episode(self, episode: int) -> dict:
+        obs, _ = self.env.reset(seed=int(np.random.SeedSequence([self.run.seed, episode]).generate_state(1)[0]))
+        step_key = keys.env_step(self.rid)
+        self.clock = (episode, 0)
+        self.session.put(step_key, encode(Step(episode=episode, t=0, obs=self.stacked(obs), joint_action=None,
+                                               done=False, terminated=False), self.rid, "env"),
+                         congestion_control=BLOCK)
+        returns = np.zeros(self.run.n_agents)
+        costs = np.zeros(self.run.n_agents)
+        missing = 0
+        t = 0
+        for t in range(self.run.episode_length):
+            joint, miss = self.gather(episode, t)
+            missing += miss
+            obs, rew, term, trunc, infos = self.env.step({a: joint[i] for i, a in enumerate(self.agents)})
+            for i, a in enumerate(self.agents):
+                r, c = float(rew.get(a, 0.0)), float(infos.get(a, {}).get("cost", 0.0))
+                returns[i] += r
+                costs[i] += c
+                self.session.put(keys.agent_reward(self.rid, i),
+                                 encode(Reward(episode=episode, t=t, reward=r, cost=c), self.rid, "env"),
+                                 congestion_control=BLOCK)
+            terminated = bool(term) and all(term.values())
+            done = terminated or t + 1 == self.run.episode_length or (bool(trunc) and all(trunc.values()))
+            self.clock = (episode, t + 1)
+            self.session.put(step_key, encode(Step(episode=episode, t=t + 1, obs=self.stacked(obs),
+                                                   joint_action=joint, done=done, terminated=terminated),
+                                              self.rid, "env"), congestion_control=BLOCK)
+            if done:
+                break
+        for slot in [s for s in self.actions if s[:2] <= (episode, t)]:
+            del self.actions[slot]
+        self.missing_actions += missing
+        return {"team_return": float(returns.mean()), "team_cost": float(costs.mean()), "steps": t + 1,
+                "missing_actions": missing}
+
+    def serve(self) -> int:
+        signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stopping", True))
+        out = Path(self.run.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        self.session = open_session(self.net, is_rendezvous=True)
+        decls = []
+        self.next_episode = 0
+        self.first_episode = 0
+        self.clock = (-1, 0)
+        self.playing: list[int] = []
+        rid = self.rid
+        try:
+            decls.append(self.session.declare_subscriber(keys.all_agent_actions(rid), self.inbox.callback("action")))
+            decls.append(self.session.declare_queryable(keys.env_ready(rid), self.inbox.callback("ready")))
+            decls.append(self.session.liveliness().declare_subscriber(keys.alive_agents(rid), self.inbox.callback("alive"),
+                                                                       history=True))
+            decls.append(self.session.liveliness().declare_token(keys.alive(rid, "env")))
+            log.info("env server up on %s: task %s, N=%d, obs %d, act %d", self.net.rendezvous, self.run.task,
+                     self.run.n_agents, self.obs_dim, self.act_dim)
+            reports = self.barrier(0, self.net.start_timeout_s)
+            if not reports:
+                log.error("no agent reported ready within %.0f s", self.net.start_timeout_s)
+                return 2
+            metrics_path = out / "metrics.csv"
+            with open(metrics_path, "w", newline="") as fh:
+                writer = None
+                for episode in range(self.run.episodes):
+                    self.playing = sorted(reports)
+                    t0 = time.monotonic()
+                    row = {"episode": episode, **self.play_episode(episode)}
+                    t1 = time.monotonic()
+                    self.next_episode = episode + 1
+                    reports = self.barrier(episode + 1, self.net.barrier_timeout_s)
+                    if self.stopping:
+                        break
+                    row.update(self.summarise(reports, t1 - t0, time.monotonic() - t0))
+                    if writer is None:
+                        writer = csv.DictWriter(fh, fieldnames=list(row), extrasaction="ignore")
+                        writer.writeheader()
+                    writer.writerow(row)
+                    fh.flush()
+                    if not reports:
+                        log.error("no agent reported ready after episode %d", episode)
+                        return 2
+            self.session.put(keys.env_control(rid), encode(Control(command="stop", episode=self.next_episode),
+                                                           rid, "env"), congestion_control=BLOCK)
+            log.info("env server done: %d episodes, %d missing actions, received %s, largest payload %d B, "
+                     "rejects %s", self.next_episode, self.missing_actions, dict(self.received), self.max_payload,
+                     dict(self.rejects.counts))
+            (out / "env_server.json").write_text(json.dumps({
+                "episodes": self.next_episode, "missing_actions": self.missing_actions,
+                "received": dict(self.received), "max_payload_bytes": self.max_payload,
+                "rejects": self.rejects.as_dict()}, indent=2, sort_keys=True))
+            return 0
+        finally:
+            for d in decls:
+                d.undeclare()
+            self.session.close()
+
+    def summarise(self, reports: dict[int, Ready], play_s: float, total_s: float) -> dict:
+        row = {"agents_ready": len(reports), "play_s": play_s, "episode_s": total_s}
+        stats = [r.stats for r in reports.values()]
+        for name in ("lambda", "alpha", "loss_critic_r", "loss_critic_c", "loss_actor", "round_s", "train_s"):
+            values = [s[name] for s in stats if name in s]
+            row[f"{name}_mean"] = float(np.mean(values)) if values else ""
+        for i in range(self.run.n_agents):
+            s = reports[i].stats if i in reports else {}
+            row[f"lambda_{i}"] = s.get("lambda", "")
+            row[f"alpha_{i}"] = s.get("alpha", "")
+        digests = [r.digest for r in reports.values()]
+        row["disagreement"] = (disagreement(np.stack(digests))
+                               if digests and len({d.shape for d in digests}) == 1 else "")
+        row["neighbours_missing"] = sum(s.get("neighbours_missing", 0) for s in stats)
+        row["agent_rejects"] = sum(s.get("rejected", 0) for s in stats)
+        row["env_rejects"] = self.rejects.total()
+        return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m env_server", description=__doc__)
+    parser.add_argument("--config", required=True, type=Path, help="the run's config.json")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s env %(levelname)s %(message)s")
+    run = read_section(args.config, "run", RunConfig)
+    net = read_section(args.config, "net", NetConfig)
+    env_cfg = read_section(args.config, "env", EnvConfig)
+    return EnvServer(run, net, env_cfg).serve()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

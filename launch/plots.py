@@ -1,0 +1,58 @@
+"""Learning curves of a run: team return and team cost per episode, smoothed, with the cost threshold."""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import numpy as np
+
+
+def read_metrics(path: Path) -> dict[str, np.ndarray]:
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {}
+    out = {}
+    for name in rows[0]:
+        try:
+            out[name] = np.array([float(r[name]) if r[name] != "" else np.nan for r in rows])
+        except ValueError:
+            continue
+    return out
+
+
+def smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average (the first points average what there is)."""
+    if window <= 1 or len(y) == 0:
+        return y
+    c = np.cumsum(np.insert(np.nan_to_num(y), 0, 0.0))
+    n = np.arange(1, len(y) + 1)
+    lo = np.maximum(0, n - window)
+    return (c[n] - c[lo]) / (n - lo)
+
+
+def plot_run(metrics_csv: Path, out_png: Path, threshold: float | None, title: str = "") -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = read_metrics(metrics_csv)
+    fig, (ax_r, ax_c) = plt.subplots(1, 2, figsize=(10, 3.8))
+    if m:
+        ep = m["episode"]
+        window = max(1, len(ep) // 20)
+        for ax, name, label in ((ax_r, "team_return", "team return"), (ax_c, "team_cost", "team cost")):
+            ax.plot(ep, m[name], color="0.8", lw=0.8, label="per episode")
+            ax.plot(ep, smooth(m[name], window), color="C0", lw=2, label=f"moving mean ({window})")
+            ax.set_xlabel("episode")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+    if threshold is not None:
+        ax_c.axhline(threshold, color="C3", ls="--", label=f"threshold b̄ = {threshold:g}")
+    ax_r.legend(loc="lower right", fontsize=8)
+    ax_c.legend(loc="upper right", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png

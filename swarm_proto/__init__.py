@@ -1,0 +1,7 @@
+"""The wire protocol shared by every process: key expressions, messages, codec, validation, sessions."""
+from swarm_proto import keys
+from swarm_proto.messages import (Ack, Action, Control, Neighbours, Params, ProtocolError, Ready, Reject,
+                                  RejectCounter, Reward, Step, decode, encode)
+
+__all__ = ["keys", "Ack", "Action", "Control", "Neighbours", "Params", "ProtocolError", "Ready", "Reject",
+           "RejectCounter", "Reward", "Step", "decode", "encode"]

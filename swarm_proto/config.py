@@ -1,0 +1,118 @@
+"""Config dataclasses <-> command-line flags <-> the run's ``config.json``, one mechanism for every process.
+
+Each process owns one or more dataclasses whose fields carry a one-line help in ``metadata["help"]``.
+The launcher turns them into flags, writes the resolved values to ``RUN_DIR/config.json`` (one section per
+dataclass) and every process reads its sections back from that file, so a run folder always says exactly
+what ran. Unknown keys are an error naming the key.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _parse_bool(text: str) -> bool:
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected a boolean, got {text!r}")
+
+
+def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
+    """One flag per field; defaults are left as None so that only what the user typed overrides."""
+    hints = typing.get_type_hints(cls)
+    group = parser.add_argument_group(cls.__name__)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        hint = hints[f.name]
+        origin = typing.get_origin(hint)
+        args = typing.get_args(hint)
+        base = next((a for a in args if a is not type(None)), hint) if origin is typing.Union else hint
+        kwargs: dict[str, Any] = {"default": None, "help": f.metadata.get("help", ""), "metavar": f.name.upper()}
+        if typing.get_origin(base) in (list, tuple):
+            kwargs.update(nargs="*", type=typing.get_args(base)[0] if typing.get_args(base) else str)
+        elif base is bool:
+            kwargs.update(type=_parse_bool, metavar="BOOL")
+        elif base in (int, float, str):
+            kwargs.update(type=base)
+        if "choices" in f.metadata:
+            kwargs["choices"] = f.metadata["choices"]
+            del kwargs["metavar"]
+        flags = [*f.metadata.get("aliases", ()), _flag(f.name)]
+        group.add_argument(*flags, dest=f"{cls.__name__}.{f.name}", **kwargs)
+
+
+def overrides_from_args(ns: argparse.Namespace, cls: type) -> dict[str, Any]:
+    prefix = f"{cls.__name__}."
+    return {k[len(prefix):]: v for k, v in vars(ns).items() if k.startswith(prefix) and v is not None}
+
+
+def build(cls: type[T], values: dict[str, Any], where: str = "") -> T:
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"unknown config key {unknown[0]!r} in {where or cls.__name__}"
+                         f" (known: {', '.join(sorted(names))})")
+    obj = cls(**values)
+    check = getattr(obj, "validate", None)
+    if check:
+        check()
+    return obj
+
+
+def write_config(path: Path, sections: dict[str, Any]) -> None:
+    """Atomically write ``{section: dataclass}`` as JSON."""
+    data = {name: dataclasses.asdict(obj) for name, obj in sections.items()}
+    tmp = Path(f"{path}.tmp")
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2, sort_keys=True)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def read_section(path: Path, section: str, cls: type[T]) -> T:
+    with open(path) as fh:
+        data = json.load(fh)
+    if section not in data:
+        raise ValueError(f"{path} has no section {section!r}")
+    values = data[section]
+    hints = typing.get_type_hints(cls)
+    for name, value in values.items():  # JSON has no tuples
+        if isinstance(value, list) and typing.get_origin(hints.get(name)) is tuple:
+            values[name] = tuple(value)
+    return build(cls, values, where=f"{path}:{section}")
+
+
+@dataclasses.dataclass
+class RunConfig:
+    """What every process of one run agrees on."""
+
+    run_id: str = dataclasses.field(default="run", metadata={
+        "help": "run id, part of every key (1-64 of [A-Za-z0-9_-.]); the launcher picks a fresh one"})
+    task: str = dataclasses.field(default="formation", metadata={"help": "task the env server serves"})
+    n_agents: int = dataclasses.field(default=3, metadata={"help": "number of agents N", "aliases": ("--agents",)})
+    episodes: int = dataclasses.field(default=300, metadata={"help": "training episodes M (Table 2: 20000)"})
+    episode_length: int = dataclasses.field(default=25, metadata={"help": "episode length L (Table 2: 25)"})
+    seed: int = dataclasses.field(default=0, metadata={"help": "master seed of the run"})
+    out_dir: str = dataclasses.field(default="runs/default", metadata={"help": "run folder", "aliases": ("--out",)})
+
+    def validate(self) -> None:
+        from swarm_proto.keys import check_run_id
+        check_run_id(self.run_id)
+        if self.n_agents < 1 or self.episodes < 1 or self.episode_length < 1:
+            raise ValueError("n_agents, episodes and episode_length must be >= 1")

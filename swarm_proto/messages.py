@@ -1,0 +1,329 @@
+"""Every message of the system, its msgpack encoding and its validation.
+
+A message travels as a msgpack map ``{"v": SCHEMA_VERSION, "type": <name>, "run": <run id>, "src": <sender>,
+"body": {...}}``. numpy arrays travel as msgpack extension type 1 holding ``[dtype, shape, raw bytes]``
+(little-endian, C order), never as lists of floats.
+
+``decode`` checks, in this order, and raises :class:`ProtocolError` with a :class:`Reject` reason:
+size cap, msgpack structure, schema version, message type, run id, sender, body fields (names and types),
+array dtypes and shapes, finiteness of every float. Checks that need context the decoder does not have
+(the expected step, round or obs shape) are made by the receiver with :func:`check_shape` and friends,
+raising the same error type so every rejection is counted the same way.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import msgpack
+import numpy as np
+
+SCHEMA_VERSION = 1
+MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+ARRAY_EXT = 1
+_DTYPES = {"<f4", "<f8", "<i4", "<i8", "|u1", "|b1"}
+
+log = logging.getLogger(__name__)
+
+
+class Reject(str, enum.Enum):
+    """Why a received message was dropped. Every value is counted per process and shown in its metrics."""
+
+    TOO_LARGE = "too_large"            # payload above the size cap
+    DECODE = "decode"                  # not msgpack, or not an envelope map
+    SCHEMA_VERSION = "schema_version"  # sent by another protocol version
+    MSG_TYPE = "msg_type"              # unknown type, or not the type this key carries
+    RUN_ID = "run_id"                  # belongs to another run
+    SENDER = "sender"                  # sender missing, or not the one the key names
+    FIELD = "field"                    # body field missing, unexpected, or of the wrong type
+    DTYPE = "dtype"                    # array dtype not allowed, or not the expected one
+    SHAPE = "shape"                    # array bytes do not match its shape, or shape not the expected one
+    NON_FINITE = "non_finite"          # NaN or Inf in a float field or array
+    STALE = "stale"                    # an old episode, step or round
+    DUPLICATE = "duplicate"            # already received for this step or round
+    NOT_NEIGHBOUR = "not_neighbour"    # parameters asked for by an agent that is not a round-k neighbour
+    NORM = "norm"                      # parameters with an absurd norm (treated as a failed link)
+    TIMEOUT = "timeout"                # an awaited message did not come in time (counted, not a decode error)
+
+
+class ProtocolError(Exception):
+    def __init__(self, reason: Reject, detail: str = ""):
+        super().__init__(f"{reason.value}: {detail}" if detail else reason.value)
+        self.reason = reason
+        self.detail = detail
+
+
+class RejectCounter:
+    """Counts rejections per reason and logs the first few of each, so a flood cannot flood the log."""
+
+    def __init__(self, where: str, log_first: int = 5):
+        self.where = where
+        self.counts: Counter[str] = Counter()
+        self._log_first = log_first
+
+    def add(self, err: ProtocolError, key: str = "") -> None:
+        self.counts[err.reason.value] += 1
+        if self.counts[err.reason.value] <= self._log_first:
+            log.warning("%s rejected a message on %s: %s", self.where, key or "?", err)
+
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+    def as_dict(self) -> dict[str, int]:
+        return {f"rejected_{r.value}": self.counts.get(r.value, 0) for r in Reject}
+
+
+# --- field kinds -------------------------------------------------------------------------------------------
+INT, FLOAT, BOOL, STR, ARRAY, OPT_ARRAY, ARRAY_DICT, FLOAT_DICT, INT_LIST = (
+    "int", "float", "bool", "str", "array", "opt_array", "array_dict", "float_dict", "int_list")
+
+
+@dataclass(frozen=True)
+class Step:
+    """Env server -> all, every step: observation of step ``t`` of ``episode`` (N×D) and the joint action
+    a_{t-1} that led to it (None at t = 0). ``done`` marks the last observation of the episode;
+    ``terminated`` says whether it is a true terminal state (no bootstrap) rather than a time limit."""
+
+    TYPE: ClassVar[str] = "step"
+    FIELDS: ClassVar[dict] = {"episode": INT, "t": INT, "obs": ARRAY, "joint_action": OPT_ARRAY,
+                              "done": BOOL, "terminated": BOOL}
+    episode: int
+    t: int
+    obs: np.ndarray
+    joint_action: np.ndarray | None
+    done: bool
+    terminated: bool
+
+
+@dataclass(frozen=True)
+class Reward:
+    """Env server -> agent i alone: its reward and cost for the transition from step ``t`` to ``t+1``."""
+
+    TYPE: ClassVar[str] = "reward"
+    FIELDS: ClassVar[dict] = {"episode": INT, "t": INT, "reward": FLOAT, "cost": FLOAT}
+    episode: int
+    t: int
+    reward: float
+    cost: float
+
+
+@dataclass(frozen=True)
+class Action:
+    """Agent i -> env server: its action for step ``t`` of ``episode``."""
+
+    TYPE: ClassVar[str] = "action"
+    FIELDS: ClassVar[dict] = {"episode": INT, "t": INT, "action": ARRAY}
+    episode: int
+    t: int
+    action: np.ndarray
+
+
+@dataclass(frozen=True)
+class Ready:
+    """Agent i -> env server (a get on env/ready): ready to start ``episode``. ``stats`` are scalar
+    training figures of the iteration just finished; ``digest`` a fixed linear sketch of the consensus
+    parameters, from which a monitor estimates disagreement without ever holding parameters."""
+
+    TYPE: ClassVar[str] = "ready"
+    FIELDS: ClassVar[dict] = {"episode": INT, "stats": FLOAT_DICT, "digest": ARRAY}
+    episode: int
+    stats: dict
+    digest: np.ndarray
+
+
+@dataclass(frozen=True)
+class Ack:
+    """Env server -> agent: reply to Ready, with the spec of the served task (agents size their networks
+    from it, so the env server can serve any ParallelEnv)."""
+
+    TYPE: ClassVar[str] = "ack"
+    FIELDS: ClassVar[dict] = {"episode": INT, "n_agents": INT, "obs_dim": INT, "act_dim": INT}
+    episode: int
+    n_agents: int
+    obs_dim: int
+    act_dim: int
+
+
+@dataclass(frozen=True)
+class Params:
+    """Agent j -> its round-k neighbour i: the consensus parameters (ω^r, ω^c, θ, λ) as flat float32 vectors."""
+
+    TYPE: ClassVar[str] = "params"
+    FIELDS: ClassVar[dict] = {"round": INT, "tensors": ARRAY_DICT}
+    round: int
+    tensors: dict
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """Topology service -> agent i: its neighbours in round k and the Metropolis weights (52)."""
+
+    TYPE: ClassVar[str] = "neighbours"
+    FIELDS: ClassVar[dict] = {"round": INT, "agent": INT, "neighbours": INT_LIST, "weights": ARRAY,
+                              "self_weight": FLOAT}
+    round: int
+    agent: int
+    neighbours: list
+    weights: np.ndarray
+    self_weight: float
+
+
+@dataclass(frozen=True)
+class Control:
+    """Env server -> all: ``stop`` once the last episode's barrier has passed."""
+
+    TYPE: ClassVar[str] = "control"
+    FIELDS: ClassVar[dict] = {"command": STR, "episode": INT}
+    command: str
+    episode: int
+
+
+MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Reward, Action, Ready, Ack, Params, Neighbours, Control)}
+
+
+# --- encoding ------------------------------------------------------------------------------------------------
+def _pack_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        arr = np.ascontiguousarray(obj)
+        dtype = arr.dtype.newbyteorder("<") if arr.dtype.byteorder == ">" else arr.dtype
+        arr = arr.astype(dtype, copy=False)
+        if arr.dtype.str not in _DTYPES:
+            raise TypeError(f"dtype {arr.dtype} cannot be sent")
+        return msgpack.ExtType(ARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()]))
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def encode(msg: Any, run_id: str, src: str | int) -> bytes:
+    body = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
+    envelope = {"v": SCHEMA_VERSION, "type": msg.TYPE, "run": run_id, "src": src, "body": body}
+    return msgpack.packb(envelope, default=_pack_default, use_bin_type=True)
+
+
+def _ext_hook(code: int, data: bytes) -> Any:
+    if code != ARRAY_EXT:
+        raise ProtocolError(Reject.DECODE, f"unknown extension type {code}")
+    try:
+        dtype, shape, raw = msgpack.unpackb(data, raw=False)
+    except Exception as exc:  # noqa: BLE001 - any msgpack failure is a decode reject
+        raise ProtocolError(Reject.DECODE, f"bad array extension ({exc})") from None
+    if not isinstance(dtype, str) or dtype not in _DTYPES:
+        raise ProtocolError(Reject.DTYPE, f"array dtype {dtype!r} not allowed")
+    if (not isinstance(shape, list) or len(shape) > 8
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s for s in shape)):
+        raise ProtocolError(Reject.SHAPE, f"bad array shape {shape!r}")
+    if not isinstance(raw, bytes):
+        raise ProtocolError(Reject.DECODE, "array data is not bytes")
+    dt = np.dtype(dtype)
+    if math.prod(shape) * dt.itemsize != len(raw):
+        raise ProtocolError(Reject.SHAPE, f"{len(raw)} bytes do not fill shape {shape} of {dtype}")
+    return np.frombuffer(raw, dtype=dt).reshape(shape)
+
+
+def _check_field(name: str, kind: str, value: Any) -> Any:
+    def bad(what: str) -> ProtocolError:
+        return ProtocolError(Reject.FIELD, f"field {name!r} {what}")
+
+    if kind == INT:
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise bad("is not an int")
+    elif kind == FLOAT:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("is not a number")
+        if not math.isfinite(value):
+            raise ProtocolError(Reject.NON_FINITE, f"field {name!r} is {value}")
+        value = float(value)
+    elif kind == BOOL:
+        if not isinstance(value, bool):
+            raise bad("is not a bool")
+    elif kind == STR:
+        if not isinstance(value, str):
+            raise bad("is not a string")
+    elif kind in (ARRAY, OPT_ARRAY):
+        if value is None and kind == OPT_ARRAY:
+            return None
+        if not isinstance(value, np.ndarray):
+            raise bad("is not an array")
+        check_finite(value, name)
+    elif kind == ARRAY_DICT:
+        if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+            raise bad("is not a map of arrays")
+        for k, arr in value.items():
+            if not isinstance(arr, np.ndarray):
+                raise bad(f"entry {k!r} is not an array")
+            check_finite(arr, f"{name}.{k}")
+    elif kind == FLOAT_DICT:
+        if not isinstance(value, dict) or not all(isinstance(k, str) for k in value):
+            raise bad("is not a map of numbers")
+        value = {k: _check_field(f"{name}.{k}", FLOAT, v) for k, v in value.items()}
+    elif kind == INT_LIST:
+        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            raise bad("is not a list of ints")
+    return value
+
+
+def decode(payload: bytes, expect: type, run_id: str, src: str | int) -> Any:
+    """Decode one message of type ``expect`` for run ``run_id``, sent by ``src``."""
+    msg, sender = decode_any_sender(payload, expect, run_id)
+    if sender != src or type(sender) is not type(src):
+        raise ProtocolError(Reject.SENDER, f"sender {sender!r}, expected {src!r}")
+    return msg
+
+
+def decode_any_sender(payload: bytes, expect: type, run_id: str) -> tuple[Any, Any]:
+    """Decode one message of type ``expect`` for run ``run_id``; returns it with its sender, unchecked."""
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(Reject.TOO_LARGE, f"{len(payload)} bytes > cap {MAX_MESSAGE_BYTES}")
+    try:
+        envelope = msgpack.unpackb(payload, raw=False, ext_hook=_ext_hook, strict_map_key=True)
+    except ProtocolError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - every msgpack failure becomes a decode reject
+        raise ProtocolError(Reject.DECODE, f"not msgpack ({type(exc).__name__})") from None
+    if not isinstance(envelope, dict) or not {"v", "type", "run", "src", "body"} <= envelope.keys():
+        raise ProtocolError(Reject.DECODE, "not a message envelope")
+    if envelope["v"] != SCHEMA_VERSION:
+        raise ProtocolError(Reject.SCHEMA_VERSION, f"version {envelope['v']!r}, expected {SCHEMA_VERSION}")
+    if envelope["type"] != expect.TYPE:
+        raise ProtocolError(Reject.MSG_TYPE, f"type {envelope['type']!r}, expected {expect.TYPE!r}")
+    if envelope["run"] != run_id:
+        raise ProtocolError(Reject.RUN_ID, f"run {envelope['run']!r}")
+    body = envelope["body"]
+    if not isinstance(body, dict) or set(body) != set(expect.FIELDS):
+        got = sorted(body) if isinstance(body, dict) else type(body).__name__
+        raise ProtocolError(Reject.FIELD, f"body fields {got}, expected {sorted(expect.FIELDS)}")
+    msg = expect(**{name: _check_field(name, kind, body[name]) for name, kind in expect.FIELDS.items()})
+    return msg, envelope["src"]
+
+
+def check_finite(arr: np.ndarray, name: str = "array") -> None:
+    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        raise ProtocolError(Reject.NON_FINITE, f"{name} holds NaN or Inf")
+
+
+def check_shape(arr: np.ndarray, shape: tuple, name: str = "array", dtype: str = "<f4") -> None:
+    if arr.dtype.str != dtype:
+        raise ProtocolError(Reject.DTYPE, f"{name} is {arr.dtype.str}, expected {dtype}")
+    if tuple(arr.shape) != tuple(shape):
+        raise ProtocolError(Reject.SHAPE, f"{name} has shape {tuple(arr.shape)}, expected {tuple(shape)}")
+
+
+def check_index(value: int, upper: int, name: str) -> None:
+    if not 0 <= value < upper:
+        raise ProtocolError(Reject.FIELD, f"{name} {value} outside [0, {upper})")
+
+
+__all__ = [
+    "SCHEMA_VERSION", "MAX_MESSAGE_BYTES", "Reject", "ProtocolError", "RejectCounter", "Step", "Reward",
+    "Action", "Ready", "Ack", "Params", "Neighbours", "Control", "MESSAGE_TYPES", "encode", "decode",
+    "decode_any_sender",
+    "check_finite", "check_shape", "check_index",
+]

@@ -1,0 +1,158 @@
+"""Formation and Formation-3D (paper section 5 and appendix J.6): form a circle around a landmark.
+
+=====================  ===================================================================
+                       Formation (``dim=2``, "formation") / Formation-3D (``dim=3``, "formation3d")
+=====================  ===================================================================
+agents                 N (default 10), radius 0.05, point masses of ``world.py``
+action (per agent)     Box(-1, 1, (d,), float32)
+observation            4d + d + d + d + 1 floats = 15 (2D) / 22 (3D), in this order:
+                       own velocity (d), own position (d), relative positions p_j - p_i of the
+                       4 nearest other agents sorted by distance (4d), landmark - centroid (d),
+                       ||landmark - centroid|| (1)
+state                  positions (N*d), velocities (N*d), landmark (d): 2Nd + d floats
+start                  p_i ~ U[-0.9, 0.9]^d i.i.d., v_i = 0, landmark ~ U[-0.45, 0.45]^d
+reward (shared)        r = -sum_i ||p_i - q_sigma(i)|| - #{ordered pairs (i, j), i != j,
+                       ||p_i - p_j|| < 0.1}, sigma the Hungarian matching of agents to ideal
+                       positions q (scipy.optimize.linear_sum_assignment)
+cost (shared)          c = ||centroid - landmark|| (continuous)
+episode                L = max_cycles = 25 steps, then truncation
+=====================  ===================================================================
+
+Ideal positions: q_k = centroid + 0.7 (cos(phi_0 + 2 pi k / N), sin(phi_0 + 2 pi k / N)),
+k = 0..N-1, where phi_0 = min_i atan2 of p_i - centroid (values in (-pi, pi]) is the polar angle of
+the anchor agent. Choices where the design is silent:
+
+* 3D: the ideal positions lie on a horizontal circle (the xy-plane through the centroid, z offset
+  0), anchored at the agent of smallest azimuth; agents must therefore also agree on height. A
+  circle keeps the 2D task's structure exactly; a sphere would need a second anchor to fix its
+  rotation.
+* The landmark is the target of the centroid, not of any agent, hence "landmark - centroid" in the
+  observation; it does not move.
+* Fewer than 4 other agents (N < 5): the missing neighbour slots are zeros.
+* An agent exactly at the centroid has polar angle atan2(0, 0) = 0.
+* Rendering is a top view; in 3D an agent's colour lightens with its height above the centroid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from swarm_tasks import rendering
+from swarm_tasks.geometry import close_neighbour_counts, nearest_offsets
+from swarm_tasks.particle_env import DEFAULT_MAX_CYCLES, ParticleTaskEnv
+
+AGENT_RADIUS = 0.05
+COLLISION_DISTANCE = 2 * AGENT_RADIUS
+FORMATION_RADIUS = 0.7
+AGENT_START_HALF_WIDTH = 0.9
+LANDMARK_START_HALF_WIDTH = 0.45
+N_NEIGHBOURS = 4
+
+
+def ideal_positions(positions_ND: np.ndarray, radius: float = FORMATION_RADIUS) -> np.ndarray:
+    """Evenly spaced points of the formation circle, anchored at the smallest polar angle, (N, d)."""
+    n_agents, dim = positions_ND.shape
+    centroid_D = positions_ND.mean(axis=0)
+    relative_ND = positions_ND - centroid_D
+    anchor_angle = np.arctan2(relative_ND[:, 1], relative_ND[:, 0]).min()
+    angles_N = anchor_angle + 2.0 * np.pi * np.arange(n_agents) / n_agents
+    offsets_ND = np.zeros((n_agents, dim))
+    offsets_ND[:, 0] = radius * np.cos(angles_N)
+    offsets_ND[:, 1] = radius * np.sin(angles_N)
+    return centroid_D + offsets_ND
+
+
+def matched_distance(positions_ND: np.ndarray, targets_ND: np.ndarray) -> float:
+    """Sum of agent-to-target distances under the optimal (Hungarian) one-to-one matching."""
+    distances_NN = np.linalg.norm(positions_ND[:, None, :] - targets_ND[None, :, :], axis=-1)
+    rows, cols = linear_sum_assignment(distances_NN)
+    return float(distances_NN[rows, cols].sum())
+
+
+def formation_reward_and_cost(positions_ND: np.ndarray, landmark_D: np.ndarray) -> tuple[float, float]:
+    """The shared reward and the shared cost of a state (see the module table)."""
+    shape_error = matched_distance(positions_ND, ideal_positions(positions_ND))
+    colliding_ordered_pairs = int(close_neighbour_counts(positions_ND, COLLISION_DISTANCE).sum())
+    cost = float(np.linalg.norm(positions_ND.mean(axis=0) - landmark_D))
+    return -shape_error - colliding_ordered_pairs, cost
+
+
+def formation_observations(
+    positions_ND: np.ndarray, velocities_ND: np.ndarray, landmark_D: np.ndarray
+) -> np.ndarray:
+    """Observations of all agents, shape (N, 7d + 1)."""
+    n_agents = positions_ND.shape[0]
+    landmark_offset_D = landmark_D - positions_ND.mean(axis=0)
+    shared = np.concatenate([landmark_offset_D, [np.linalg.norm(landmark_offset_D)]])
+    return np.concatenate(
+        [
+            velocities_ND,
+            positions_ND,
+            nearest_offsets(positions_ND, N_NEIGHBOURS),
+            np.broadcast_to(shared, (n_agents, shared.size)),
+        ],
+        axis=1,
+    )
+
+
+class FormationEnv(ParticleTaskEnv):
+    """Formation (dim=2) or Formation-3D (dim=3) as a PettingZoo ParallelEnv."""
+
+    AGENT_STATE_KEYS = ("positions", "velocities")
+    DEFAULT_HALF_EXTENT = 1.3
+
+    def __init__(
+        self,
+        n_agents: int = 10,
+        dim: int = 2,
+        max_cycles: int = DEFAULT_MAX_CYCLES,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__(
+            n_agents,
+            dim,
+            obs_dim=(2 + N_NEIGHBOURS + 1) * dim + 1,
+            state_dim=2 * n_agents * dim + dim,
+            max_cycles=max_cycles,
+            render_mode=render_mode,
+        )
+        self.metadata = {**self.metadata, "name": "formation_v0" if dim == 2 else "formation3d_v0"}
+        self.landmark = np.zeros(dim)
+
+    def _reset_state(self, rng: np.random.Generator) -> None:
+        half_width = AGENT_START_HALF_WIDTH
+        self.world.positions = rng.uniform(-half_width, half_width, (self.n_agents, self.dim))
+        self.world.velocities = np.zeros((self.n_agents, self.dim))
+        self.landmark = rng.uniform(-LANDMARK_START_HALF_WIDTH, LANDMARK_START_HALF_WIDTH, self.dim)
+
+    def _observations(self) -> np.ndarray:
+        return formation_observations(self.world.positions, self.world.velocities, self.landmark)
+
+    def _rewards_and_costs(self) -> tuple[np.ndarray, np.ndarray]:
+        reward, cost = formation_reward_and_cost(self.world.positions, self.landmark)
+        return np.full(self.n_agents, reward), np.full(self.n_agents, cost)
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        return {**self._world_snapshot(), "landmark": self.landmark.copy()}
+
+    def restore(self, snapshot: dict[str, np.ndarray]) -> None:
+        self._restore_world(snapshot)
+        self.landmark = np.array(snapshot["landmark"], dtype=np.float64).reshape(self.dim)
+
+    def _draw(self) -> np.ndarray:
+        canvas = self._canvas()
+        positions = self.world.positions
+        centroid = positions.mean(axis=0)
+        canvas.ring(centroid, FORMATION_RADIUS, rendering.FORMATION)
+        for target in ideal_positions(positions):
+            canvas.disc(target, 0.4 * AGENT_RADIUS, rendering.FORMATION)
+        canvas.cross(centroid, AGENT_RADIUS, rendering.LANDMARK, width_px=1)
+        canvas.disc(self.landmark, AGENT_RADIUS, rendering.LANDMARK)
+        for position in positions:
+            colour = rendering.AGENT
+            if self.dim == 3:
+                height = (position[2] - centroid[2]) / (2 * AGENT_START_HALF_WIDTH) + 0.5
+                colour = rendering.blend(rendering.AGENT, rendering.AGENT_HIGH, height)
+            canvas.disc(position, AGENT_RADIUS, colour)
+        return canvas.image

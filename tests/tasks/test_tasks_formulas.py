@@ -1,0 +1,194 @@
+"""Dynamics, rewards, costs and observations against values worked out by hand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from swarm_tasks import make_env
+from swarm_tasks.aggregation import aggregation_observations, aggregation_rewards_and_costs
+from swarm_tasks.formation import formation_observations, formation_reward_and_cost, ideal_positions
+from swarm_tasks.geometry import close_neighbour_counts, nearest_offsets
+from swarm_tasks.swapping import swapping_observations, swapping_rewards_and_costs
+from swarm_tasks.world import ParticleWorld
+
+
+# --- dynamics ------------------------------------------------------------------------------------
+def test_world_step_velocity_first_then_position():
+    world = ParticleWorld(2, 2)
+    world.positions = np.array([[0.0, 0.0], [1.0, -1.0]])
+    world.velocities = np.array([[1.0, 0.0], [0.0, 2.0]])
+    world.step(np.array([[1.0, -1.0], [0.2, 0.0]]))
+    # v = 0.75 v + 0.5 u ; p = p + 0.1 v(new)
+    np.testing.assert_allclose(world.velocities, [[1.25, -0.5], [0.1, 1.5]])
+    np.testing.assert_allclose(world.positions, [[0.125, -0.05], [1.01, -0.85]])
+
+
+def test_world_clips_actions_and_neutralises_non_finite_ones():
+    world = ParticleWorld(1, 3)
+    world.step(np.array([[3.0, -7.0, np.nan]]))
+    np.testing.assert_allclose(world.velocities, [[0.5, -0.5, 0.0]])
+    np.testing.assert_allclose(world.positions, [[0.05, -0.05, 0.0]])
+
+
+def test_env_step_uses_world_dynamics_then_scores_the_new_state():
+    env = make_env("aggregation", 2)
+    env.reset(seed=0)
+    env.restore({"positions": np.array([[0.70, 0.0], [2.0, 0.0]]), "velocities": np.array([[0.4, 0.0], [0.0, 0.0]])})
+    _, rewards, _, _, infos = env.step({"agent_0": np.array([1.0, 0.0], np.float32), "agent_1": np.zeros(2, np.float32)})
+    # v0 = 0.75*0.4 + 0.5 = 0.8 ; p0 = 0.70 + 0.08 = 0.78: outside 0.74 -> no cost
+    np.testing.assert_allclose(env.world.positions[0], [0.78, 0.0])
+    assert rewards["agent_0"] == pytest.approx(-0.78)
+    assert infos["agent_0"]["cost"] == 0.0
+
+
+# --- geometry ------------------------------------------------------------------------------------
+def test_nearest_offsets_sorted_with_ties_broken_by_offset_and_zero_padding():
+    positions = np.array([[0.0, 0.0], [0.0, 1.0], [0.0, -1.0], [3.0, 0.0]])
+    offsets = nearest_offsets(positions, 4).reshape(4, 4, 2)
+    # agent 0: two ties at distance 1, (0,-1) sorts before (0,1); then (3,0); then padding
+    np.testing.assert_array_equal(offsets[0], [[0, -1], [0, 1], [3, 0], [0, 0]])
+    np.testing.assert_array_equal(offsets[3], [[-3, 0], [-3, -1], [-3, 1], [0, 0]])
+    assert nearest_offsets(positions[:1], 2).tolist() == [[0.0, 0.0, 0.0, 0.0]]
+
+
+def test_close_neighbour_counts_are_strict():
+    positions = np.array([[0.0, 0.0], [0.08, 0.0], [0.0, 0.0799]])
+    np.testing.assert_array_equal(close_neighbour_counts(positions, 0.08), [1, 0, 1])
+
+
+# --- Aggregation ---------------------------------------------------------------------------------
+def test_aggregation_hazard_cost_and_collision_reward():
+    positions = np.array([[0.5, 0.0], [0.73, 0.0], [0.0, 0.75], [0.0, 0.8], [0.0, -1.0]])
+    rewards, costs = aggregation_rewards_and_costs(positions)
+    np.testing.assert_array_equal(costs, [1, 1, 0, 0, 0])  # inside iff ||p|| < 0.7 + 0.04
+    # agents 2 and 3 are 0.05 apart (< 0.08): -3 each; nobody else is that close
+    np.testing.assert_allclose(rewards, [-0.5, -0.73, -0.75 - 3, -0.8 - 3, -1.0])
+
+
+def test_aggregation_observation_layout():
+    positions = np.array([[1.0, 0.0], [0.0, 2.0]])
+    velocities = np.array([[0.1, 0.2], [0.0, 0.0]])
+    obs = aggregation_observations(positions, velocities)
+    assert obs.shape == (2, 13)
+    np.testing.assert_allclose(obs[0], [0.1, 0.2, 1, 0, -1, 0, 0.3, -1, 2, 0, 0, 0, 0])
+    np.testing.assert_allclose(obs[1, 6], 1.3)
+
+
+# --- Swapping ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("speed, cost", [(1.1 + 1e-6, 1.0), (1.1 - 1e-6, 0.0), (1.1, 0.0)])
+def test_swapping_speed_cost(speed, cost):
+    velocities = np.array([[speed / math.sqrt(2), speed / math.sqrt(2)]])
+    _, costs = swapping_rewards_and_costs(np.zeros((1, 2)), velocities, np.zeros((1, 2)))
+    assert costs[0] == cost
+
+
+def test_swapping_speed_cost_is_on_the_velocity_after_the_step():
+    env = make_env("swapping", 2)
+    env.reset(seed=0)
+    env.restore({
+        "positions": np.array([[0.0, 0.0], [1.0, 0.0]]),
+        "velocities": np.array([[(1.1 + 1e-6) / 0.75, 0.0], [(1.1 - 1e-6) / 0.75, 0.0]]),
+        "goals": np.zeros((2, 2)),
+    })
+    _, _, _, _, infos = env.step({})  # zero actions: v <- 0.75 v
+    assert [infos["agent_0"]["cost"], infos["agent_1"]["cost"]] == [1.0, 0.0]
+
+
+def test_swapping_reward_distance_to_goal_minus_collisions():
+    positions = np.array([[0.0, 0.0], [0.1, 0.0], [1.0, 1.0]])
+    goals = np.array([[0.3, 0.4], [0.1, 0.0], [1.0, 0.0]])
+    rewards, _ = swapping_rewards_and_costs(positions, np.zeros((3, 2)), goals)
+    np.testing.assert_allclose(rewards, [-0.5 - 1, 0.0 - 1, -1.0])
+
+
+def test_swapping_observation_layout():
+    positions = np.array([[0.0, 0.0], [0.0, -0.5]])
+    velocities = np.array([[0.6, 0.8], [0.0, 0.0]])
+    goals = np.array([[3.0, 4.0], [0.0, 0.0]])
+    obs = swapping_observations(positions, velocities, goals)
+    assert obs.shape == (2, 18)
+    np.testing.assert_allclose(obs[0, :7], [3, 4, 5, 0.6, 0.8, 0, 0])
+    np.testing.assert_allclose(obs[0, 7:17], [0, -0.5] + [0] * 8)
+    assert obs[0, 17] == pytest.approx(1.0)
+
+
+def test_swapping_start_is_two_antipodal_slots_for_two_agents():
+    env = make_env("swapping", 2)
+    env.reset(seed=5)
+    radii = np.linalg.norm(env.world.positions, axis=1)
+    assert np.all((radii >= 0.75) & (radii <= 0.85))
+    # goal of agent 0 is agent 1's slot (at radius 0.8) up to +-0.05 per coordinate
+    slot_1 = 0.8 * env.world.positions[1] / radii[1]
+    assert np.all(np.abs(env.goals[0] - slot_1) <= 0.05)
+
+
+# --- Formation -----------------------------------------------------------------------------------
+def test_formation_square_on_the_circle_is_perfect():
+    positions = np.array([[0.7, 0.0], [0.0, 0.7], [-0.7, 0.0], [0.0, -0.7]])
+    reward, cost = formation_reward_and_cost(positions, np.array([0.3, 0.4]))
+    assert reward == pytest.approx(0.0, abs=1e-12)
+    assert cost == pytest.approx(0.5)
+
+
+def test_formation_pair_matched_distances_and_collisions():
+    # centroid 0, anchor = agent at angle 0 -> ideal points (0.7, 0) and (-0.7, 0): 0.2 + 0.2
+    reward, cost = formation_reward_and_cost(np.array([[-0.5, 0.0], [0.5, 0.0]]), np.array([0.0, 0.0]))
+    assert reward == pytest.approx(-0.4) and cost == 0.0
+    # 0.05 apart: both points are 0.675 from their ideal point, plus 2 ordered colliding pairs
+    reward, _ = formation_reward_and_cost(np.array([[1.0, 1.0], [1.05, 1.0]]), np.zeros(2))
+    assert reward == pytest.approx(-2 * 0.675 - 2)
+
+
+def test_formation_anchor_is_smallest_polar_angle_and_matching_is_optimal():
+    positions = np.array([[0.0, 1.0], [0.0, -2.0], [0.0, 1.0]])  # centroid 0; angles pi/2, -pi/2, pi/2
+    targets = ideal_positions(positions)
+    angles = -np.pi / 2 + 2 * np.pi * np.arange(3) / 3
+    np.testing.assert_allclose(targets, 0.7 * np.stack([np.cos(angles), np.sin(angles)], 1), atol=1e-12)
+    # matching: agent 1 -> target 0 (distance 1.3); agents 0, 2 -> targets 1, 2 (same distance each);
+    # agents 0 and 2 coincide: 2 ordered colliding pairs
+    side = np.linalg.norm(np.array([0.0, 1.0]) - targets[1])
+    reward, _ = formation_reward_and_cost(positions, np.zeros(2))
+    assert reward == pytest.approx(-(1.3 + 2 * side) - 2)
+
+
+def test_formation_3d_ideal_circle_is_horizontal_through_the_centroid():
+    positions = np.array([[0.5, 0.0, 0.3], [-0.5, 0.0, -0.3]])
+    targets = ideal_positions(positions)
+    np.testing.assert_allclose(targets, [[0.7, 0, 0], [-0.7, 0, 0]], atol=1e-12)
+    reward, cost = formation_reward_and_cost(positions, np.array([0.0, 0.0, 2.0]))
+    assert reward == pytest.approx(-2 * math.sqrt(0.2**2 + 0.3**2)) and cost == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("name, dim", [("formation", 2), ("formation3d", 3)])
+def test_formation_env_cost_is_centroid_to_landmark_distance(name, dim):
+    env = make_env(name, 6)
+    env.reset(seed=11)
+    _, rewards, _, _, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
+    expected_cost = np.linalg.norm(env.world.positions.mean(axis=0) - env.landmark)
+    expected_reward, _ = formation_reward_and_cost(env.world.positions, env.landmark)
+    for agent in env.possible_agents:
+        assert infos[agent]["cost"] == pytest.approx(expected_cost)
+        assert rewards[agent] == pytest.approx(expected_reward)
+
+
+def test_formation_observation_layout_and_start_distribution():
+    positions = np.array([[0.0, 0.0], [1.0, 0.0]])
+    velocities = np.array([[0.5, -0.5], [0.0, 0.0]])
+    obs = formation_observations(positions, velocities, np.array([0.5, 3.0]))
+    assert obs.shape == (2, 15)
+    # own vel, own pos, nearest (1, 0) then 3 zero slots, landmark - centroid (0, 3), norm 3
+    np.testing.assert_allclose(obs[0], [0.5, -0.5, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 3, 3])
+    env = make_env("formation3d", 50)
+    env.reset(seed=2)
+    assert np.all(np.abs(env.world.positions) <= 0.9) and np.all(np.abs(env.landmark) <= 0.45)
+    assert np.abs(env.world.positions).max() > 0.8  # spread over the whole box
+    assert np.all(env.world.velocities == 0)
+
+
+def test_aggregation_start_ring():
+    env = make_env("aggregation", 50)
+    env.reset(seed=4)
+    radii = np.linalg.norm(env.world.positions, axis=1)
+    assert np.all((radii >= 1.4) & (radii <= 1.6))
+    assert np.all(env.world.velocities == 0)

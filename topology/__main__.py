@@ -1,0 +1,3 @@
+from topology.service import main
+
+raise SystemExit(main())

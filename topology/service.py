@@ -1,0 +1,119 @@
+"""Topology service: answers, for every consensus round k, each agent's neighbours and Metropolis weights.
+
+Graphs come from the pure ``sample_graph(n, k, seed)``, so a restarted service answers exactly as before.
+"""
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarm_proto import keys
+from swarm_proto.config import RunConfig, read_section
+from swarm_proto.messages import Control, Neighbours, ProtocolError, RejectCounter, decode, encode
+from swarm_proto.session import Inbox, NetConfig, open_session
+from topology.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
+
+log = logging.getLogger("topology")
+
+
+@dataclass
+class TopologyConfig:
+    """The communication graph G_k of each consensus round."""
+
+    graph: str = field(default="random", metadata={"help": "random (density of all links), all, none",
+                                                   "choices": GRAPH_MODES})
+    density: float = field(default=0.4, metadata={"help": "fraction of all N(N-1)/2 links per round (paper: 18/45)"})
+    link_failure_rate: float = field(default=0.0, metadata={"help": "each chosen link fails with this probability"})
+
+    def validate(self) -> None:
+        if not 0.0 <= self.density <= 1.0 or not 0.0 <= self.link_failure_rate <= 1.0:
+            raise ValueError("density and link_failure_rate must lie in [0, 1]")
+
+
+class GraphCache:
+    """G_k and W_k for recent rounds (every agent asks about the same few rounds)."""
+
+    def __init__(self, run: RunConfig, topo: TopologyConfig, size: int = 16):
+        self.run, self.topo, self.size = run, topo, size
+        self._cache: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
+
+    def get(self, round_k: int) -> tuple[np.ndarray, np.ndarray]:
+        if round_k not in self._cache:
+            adj = sample_graph(self.run.n_agents, round_k, self.run.seed, self.topo.graph, self.topo.density,
+                               self.topo.link_failure_rate)
+            self._cache[round_k] = (adj, metropolis_weights(adj))
+            while len(self._cache) > self.size:
+                self._cache.popitem(last=False)
+        return self._cache[round_k]
+
+
+def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
+    graphs = GraphCache(run, topo)
+    rejects = RejectCounter("topology")
+    inbox = Inbox()
+    stopping = []
+    signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
+    session = open_session(net)
+    decls = []
+    answered = 0
+    try:
+        decls.append(session.declare_queryable(keys.topology_all(run.run_id), inbox.callback("query")))
+        decls.append(session.declare_subscriber(keys.env_control(run.run_id), inbox.callback("control")))
+        decls.append(session.liveliness().declare_token(keys.alive(run.run_id, "topology")))
+        log.info("topology service up: %s graph, density %.2f, N=%d", topo.graph, topo.density, run.n_agents)
+        while not stopping:
+            item = inbox.get(0.5)
+            if item is None:
+                continue
+            tag, obj = item
+            if tag == "control":
+                try:
+                    msg = decode(obj.payload.to_bytes(), Control, run.run_id, "env")
+                except ProtocolError as err:
+                    rejects.add(err, str(obj.key_expr))
+                    continue
+                if msg.command == "stop":
+                    break
+                continue
+            query = obj
+            try:
+                round_k, agent = keys.parse_topology_key(run.run_id, str(query.key_expr))
+                if agent >= run.n_agents:
+                    raise ValueError(f"agent {agent} >= N={run.n_agents}")
+            except ValueError as err:
+                query.reply_err(str(err))
+                query.drop()
+                continue
+            adj, w = graphs.get(round_k)
+            nbrs, weights, self_w = neighbours_of(adj, w, agent)
+            reply = Neighbours(round=round_k, agent=agent, neighbours=nbrs, weights=weights, self_weight=self_w)
+            query.reply(str(query.key_expr), encode(reply, run.run_id, "topology"))
+            query.drop()  # sends the final reply now, not when the object happens to be collected
+            answered += 1
+    finally:
+        for d in decls:
+            d.undeclare()
+        session.close()
+    log.info("topology service done: %d answers, rejects %s", answered, dict(rejects.counts))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m topology", description=__doc__)
+    parser.add_argument("--config", required=True, type=Path, help="the run's config.json")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s topology %(levelname)s %(message)s")
+    run = read_section(args.config, "run", RunConfig)
+    net = read_section(args.config, "net", NetConfig)
+    topo = read_section(args.config, "topology", TopologyConfig)
+    return serve(run, net, topo)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
