@@ -63,7 +63,7 @@ class Learner:
     # --- acting -------------------------------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs_i: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        obs = torch.as_tensor(obs_i, dtype=torch.float32).unsqueeze(0)
+        obs = torch.tensor(obs_i, dtype=torch.float32).unsqueeze(0)
         a = self.actor.deterministic(obs) if deterministic else self.actor.sample(obs)[0]
         return a.squeeze(0).numpy().astype(np.float32)
 
@@ -93,14 +93,14 @@ class Learner:
         self.critic_r_opt.zero_grad()
         loss_r.backward()
         self.critic_r_opt.step()
-        stats["loss_critic_r"] = float(loss_r)
+        stats["loss_critic_r"] = loss_r.item()
         if self.cfg.safe:
             qc_buffer = self.qc(obs, act)
             loss_c = critic_loss(qc_buffer, y_c)
             self.critic_c_opt.zero_grad()
             loss_c.backward()
             self.critic_c_opt.step()
-            stats["loss_critic_c"] = float(loss_c)
+            stats["loss_critic_c"] = loss_c.item()
 
         a_new, logp_new = self._policy_all(obs)
         q_r = torch.min(self.q1(obs, a_new), self.q2(obs, a_new))
@@ -109,7 +109,7 @@ class Learner:
         self.actor_opt.zero_grad()
         loss_pi.backward()
         self.actor_opt.step()
-        stats["loss_actor"] = float(loss_pi)
+        stats["loss_actor"] = loss_pi.item()
 
         if self.cfg.safe:
             with torch.no_grad():
@@ -118,15 +118,15 @@ class Learner:
             self.lambda_opt.zero_grad()
             loss_d.backward()
             self.lambda_opt.step()
-            stats["loss_dual"] = float(loss_d)
-            stats["qc_mean"] = float(qc_buffer.mean())
+            stats["loss_dual"] = loss_d.item()
+            stats["qc_mean"] = qc_buffer.mean().item()
         if self.cfg.entropy:
             loss_a = temperature_loss(self.log_alpha, logp_new[:, i], self.cfg.target_entropy)
             self.alpha_opt.zero_grad()
             loss_a.backward()
             self.alpha_opt.step()
-            stats["loss_alpha"] = float(loss_a)
-        stats["entropy"] = float(-logp_new[:, i].mean())
+            stats["loss_alpha"] = loss_a.item()
+        stats["entropy"] = -logp_new[:, i].detach().mean().item()
 
         soft_update(self.q1_target, self.q1, self.cfg.tau)
         soft_update(self.q2_target, self.q2, self.cfg.tau)

@@ -70,6 +70,7 @@ class AgentNode:
         self.gets_done: set[tuple[int, int]] = set()
         self.counters = {"params_sent": 0, "params_received": 0, "params_failed": 0, "steps_missed": 0,
                          "episodes": 0, "gradient_steps": 0, "rounds": 0}
+        self.current_episode = 0
         self.learner: Learner | None = None
         self.replay: EpisodeReplay | None = None
         self.shapes: dict[str, tuple] = {}
@@ -96,11 +97,19 @@ class AgentNode:
             payload = obj.payload.to_bytes()
             if tag == "step":
                 msg = decode(payload, Step, self.rid, "env")
+                if msg.episode < self.current_episode:
+                    raise ProtocolError(Reject.STALE, f"step of episode {msg.episode} < {self.current_episode}")
+                if (msg.episode, msg.t) in self.steps:
+                    raise ProtocolError(Reject.DUPLICATE, f"step {msg.episode}/{msg.t}")
                 if self.shapes:
                     check_shape(msg.obs, (self.run.n_agents, self.shapes["obs_dim"]), "obs")
                 self.steps[(msg.episode, msg.t)] = msg
             elif tag == "reward":
                 msg = decode(payload, Reward, self.rid, "env")
+                if msg.episode < self.current_episode:
+                    raise ProtocolError(Reject.STALE, f"reward of episode {msg.episode} < {self.current_episode}")
+                if (msg.episode, msg.t) in self.rewards:
+                    raise ProtocolError(Reject.DUPLICATE, f"reward {msg.episode}/{msg.t}")
                 self.rewards[(msg.episode, msg.t)] = msg
             elif tag == "control":
                 msg = decode(payload, Control, self.rid, "env")
@@ -371,7 +380,10 @@ class AgentNode:
             decls.append(self.session.declare_subscriber(keys.env_control(rid), self.inbox.callback("control")))
             decls.append(self.session.declare_queryable(keys.agent_params(rid, i), self.inbox.callback("pquery")))
             decls.append(self.session.liveliness().declare_token(keys.alive(rid, "agent", i)))
-            ack = self.send_ready(0, {}, self.net.start_timeout_s)
+            ack = self.ask(keys.env_spec(rid), ("spec",), lambda b: decode(b, Ack, self.rid, "env"),
+                           self.net.start_timeout_s, per_try_s=2.0)
+            if ack is None:
+                raise Stopped(f"no env server answered within {self.net.start_timeout_s} s")
             if ack.n_agents != self.run.n_agents:
                 raise Stopped(f"env serves {ack.n_agents} agents, this run has {self.run.n_agents}")
             self.shapes = {"obs_dim": ack.obs_dim, "act_dim": ack.act_dim}
@@ -381,18 +393,20 @@ class AgentNode:
             self.shapes["vectors"] = self.learner.consensus_shapes()
             self.replay = EpisodeReplay(self.cfg.buffer_size, self.run.episode_length, self.run.n_agents,
                                         ack.obs_dim, ack.act_dim)
-            log.info("agent %d up: obs %d, act %d, %d consensus parameters", i, ack.obs_dim, ack.act_dim,
+            log.info("agent %d up (pid %d): obs %d, act %d, %d consensus parameters", i, os.getpid(), ack.obs_dim,
+                     ack.act_dim,
                      sum(int(np.prod(s)) for s in self.shapes["vectors"].values()))
+            self.learner.act(np.zeros(ack.obs_dim, np.float32))  # warm up before the clock starts
             csv_file = open(self.out / f"agent_{i}.csv", "w", newline="")
             writer = None
-            episode = ack.episode
+            episode = self.send_ready(ack.episode, {}, self.net.start_timeout_s).episode
             while episode < self.run.episodes:
                 first = self.wait_for(lambda: next((s for (e, t), s in sorted(self.steps.items())
                                                     if t == 0 and e >= episode), None),
                                       self.net.start_timeout_s, f"start of episode {episode}")
                 if first is None:
                     raise Stopped(f"no episode started within {self.net.start_timeout_s} s")
-                episode = first.episode
+                episode = self.current_episode = first.episode
                 t0 = time.monotonic()
                 rewards, complete = self.run_episode(episode, first)
                 t1 = time.monotonic()

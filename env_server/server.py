@@ -13,6 +13,7 @@ import argparse
 import csv
 import json
 import logging
+import os
 import signal
 import time
 from collections import Counter
@@ -99,6 +100,10 @@ class EnvServer:
                 self.alive.discard(agent)
                 log.warning("agent %d left", agent)
             return
+        if tag == "spec":
+            obj.reply(keys.env_spec(self.rid), encode(self.ack(), self.rid, "env"), congestion_control=BLOCK)
+            obj.drop()
+            return
         payload = obj.payload.to_bytes() if obj.payload is not None else b""
         self.max_payload = max(self.max_payload, len(payload))
         key = str(obj.key_expr)
@@ -121,9 +126,7 @@ class EnvServer:
                 if type(sender) is not int or not 0 <= sender < self.run.n_agents:
                     raise ProtocolError(Reject.SENDER, f"ready from {sender!r}")
                 self.ready.setdefault(msg.episode, {})[sender] = msg
-                query.reply(keys.env_ready(self.rid), encode(
-                    Ack(episode=self.next_episode, n_agents=self.run.n_agents, obs_dim=self.obs_dim,
-                        act_dim=self.act_dim), self.rid, "env"), congestion_control=BLOCK)
+                query.reply(keys.env_ready(self.rid), encode(self.ack(), self.rid, "env"), congestion_control=BLOCK)
         except ProtocolError as err:
             self.rejects.add(err, key)
             if tag == "ready":
@@ -131,6 +134,9 @@ class EnvServer:
         finally:
             if tag == "ready":
                 obj.drop()  # the query ends now, not when the object happens to be collected
+
+    def ack(self) -> Ack:
+        return Ack(episode=self.next_episode, n_agents=self.run.n_agents, obs_dim=self.obs_dim, act_dim=self.act_dim)
 
     def wait_until(self, done, timeout_s: float) -> bool:
         deadline = Deadline(timeout_s)
@@ -216,11 +222,12 @@ class EnvServer:
         try:
             decls.append(self.session.declare_subscriber(keys.all_agent_actions(rid), self.inbox.callback("action")))
             decls.append(self.session.declare_queryable(keys.env_ready(rid), self.inbox.callback("ready")))
+            decls.append(self.session.declare_queryable(keys.env_spec(rid), self.inbox.callback("spec")))
             decls.append(self.session.liveliness().declare_subscriber(keys.alive_agents(rid), self.inbox.callback("alive"),
                                                                        history=True))
             decls.append(self.session.liveliness().declare_token(keys.alive(rid, "env")))
-            log.info("env server up on %s: task %s, N=%d, obs %d, act %d", self.net.rendezvous, self.run.task,
-                     self.run.n_agents, self.obs_dim, self.act_dim)
+            log.info("env server up (pid %d) on %s: task %s, N=%d, obs %d, act %d", os.getpid(), self.net.rendezvous,
+                     self.run.task, self.run.n_agents, self.obs_dim, self.act_dim)
             reports = self.barrier(0, self.net.start_timeout_s)
             if not reports:
                 log.error("no agent reported ready within %.0f s", self.net.start_timeout_s)
@@ -252,7 +259,7 @@ class EnvServer:
                      "rejects %s", self.next_episode, self.missing_actions, dict(self.received), self.max_payload,
                      dict(self.rejects.counts))
             (out / "env_server.json").write_text(json.dumps({
-                "episodes": self.next_episode, "missing_actions": self.missing_actions,
+                "pid": os.getpid(), "episodes": self.next_episode, "missing_actions": self.missing_actions,
                 "received": dict(self.received), "max_payload_bytes": self.max_payload,
                 "rejects": self.rejects.as_dict()}, indent=2, sort_keys=True))
             return 0

@@ -10,6 +10,7 @@ the env server's RUN_DIR/metrics.csv. Ctrl-C or any child's failure stops every 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import signal
@@ -35,6 +36,12 @@ log = logging.getLogger("run_swarm")
 SECTIONS = {"run": RunConfig, "net": NetConfig, "env": EnvConfig, "topology": TopologyConfig,
             "learner": LearnerConfig}
 STOP_GRACE_S = 10.0
+
+
+def write_json(path: Path, obj) -> None:
+    tmp = Path(f"{path}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
+    os.replace(tmp, path)
 
 
 def free_port() -> int:
@@ -82,6 +89,7 @@ class Swarm:
             self.procs[name] = subprocess.Popen([sys.executable, *args, "--config", str(config)], stdout=logf,
                                                 stderr=subprocess.STDOUT, env=env, cwd=str(ROOT))
             logf.close()
+        write_json(out / "pids.json", {name: p.pid for name, p in self.procs.items()})
 
     def failed(self) -> list[tuple[str, int]]:
         return [(n, p.returncode) for n, p in self.procs.items() if p.poll() not in (None, 0)]

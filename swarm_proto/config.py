@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import os
+import types
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -31,6 +32,29 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected a boolean, got {text!r}")
 
 
+def _base_type(hint):
+    """``float | None`` -> float; other hints unchanged."""
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return next(a for a in typing.get_args(hint) if a is not type(None))
+    return hint
+
+
+def _check_type(cls: type, name: str, value: Any, hint) -> Any:
+    optional = typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint)
+    base = _base_type(hint)
+    if value is None and optional:
+        return value
+    if typing.get_origin(base) is tuple:
+        if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
+            return tuple(value)
+    elif base is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    elif isinstance(value, base) and not (base is int and isinstance(value, bool)):
+        return value
+    raise ValueError(f"config key {name!r} of {cls.__name__} must be {getattr(base, '__name__', base)}, "
+                     f"got {value!r}")
+
+
 def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
     """One flag per field; defaults are left as None so that only what the user typed overrides."""
     hints = typing.get_type_hints(cls)
@@ -38,10 +62,7 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[s
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
-        hint = hints[f.name]
-        origin = typing.get_origin(hint)
-        args = typing.get_args(hint)
-        base = next((a for a in args if a is not type(None)), hint) if origin is typing.Union else hint
+        base = _base_type(hints[f.name])
         kwargs: dict[str, Any] = {"default": None, "help": f.metadata.get("help", ""), "metavar": f.name.upper()}
         if typing.get_origin(base) in (list, tuple):
             kwargs.update(nargs="*", type=typing.get_args(base)[0] if typing.get_args(base) else str)
@@ -67,7 +88,8 @@ def build(cls: type[T], values: dict[str, Any], where: str = "") -> T:
     if unknown:
         raise ValueError(f"unknown config key {unknown[0]!r} in {where or cls.__name__}"
                          f" (known: {', '.join(sorted(names))})")
-    obj = cls(**values)
+    hints = typing.get_type_hints(cls)
+    obj = cls(**{name: _check_type(cls, name, value, hints[name]) for name, value in values.items()})
     check = getattr(obj, "validate", None)
     if check:
         check()
@@ -90,12 +112,7 @@ def read_section(path: Path, section: str, cls: type[T]) -> T:
         data = json.load(fh)
     if section not in data:
         raise ValueError(f"{path} has no section {section!r}")
-    values = data[section]
-    hints = typing.get_type_hints(cls)
-    for name, value in values.items():  # JSON has no tuples
-        if isinstance(value, list) and typing.get_origin(hints.get(name)) is tuple:
-            values[name] = tuple(value)
-    return build(cls, values, where=f"{path}:{section}")
+    return build(cls, data[section], where=f"{path}:{section}")
 
 
 @dataclasses.dataclass

@@ -4,7 +4,8 @@ Grammar (``<run>`` is the run id, ``<i>``/``<j>`` agent indices, ``<k>`` a conse
 
     dpdac/<run>/env/step                      env server -> all   Step: global obs of step t, joint action a_{t-1}
     dpdac/<run>/env/control                   env server -> all   Control: "stop" at the end of the run
-    dpdac/<run>/env/ready                     agent -> env        queryable; Ready(e) answered with an ack
+    dpdac/<run>/env/spec                      agent -> env        queryable; answered with Ack: the task's spec
+    dpdac/<run>/env/ready                     agent -> env        queryable; Ready(e) answered with Ack
     dpdac/<run>/agent/<i>/reward              env server -> i     Reward: (r_i, c_i) of step t, agent i only
     dpdac/<run>/agent/<i>/action              agent i -> env      Action: a_i of step t
     dpdac/<run>/agent/<i>/params              queryable of i      Params of round k, answered to round-k neighbours only
@@ -39,6 +40,10 @@ def env_step(run_id: str) -> str:
 
 def env_control(run_id: str) -> str:
     return f"{_base(run_id)}/env/control"
+
+
+def env_spec(run_id: str) -> str:
+    return f"{_base(run_id)}/env/spec"
 
 
 def env_ready(run_id: str) -> str:

@@ -138,8 +138,8 @@ class Ready:
 
 @dataclass(frozen=True)
 class Ack:
-    """Env server -> agent: reply to Ready, with the spec of the served task (agents size their networks
-    from it, so the env server can serve any ParallelEnv)."""
+    """Env server -> agent: reply to a spec query or a Ready, with the episode the server will start next
+    and the spec of the served task (agents size their networks from it, so any ParallelEnv can be served)."""
 
     TYPE: ClassVar[str] = "ack"
     FIELDS: ClassVar[dict] = {"episode": INT, "n_agents": INT, "obs_dim": INT, "act_dim": INT}

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -66,7 +67,7 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
         decls.append(session.declare_queryable(keys.topology_all(run.run_id), inbox.callback("query")))
         decls.append(session.declare_subscriber(keys.env_control(run.run_id), inbox.callback("control")))
         decls.append(session.liveliness().declare_token(keys.alive(run.run_id, "topology")))
-        log.info("topology service up: %s graph, density %.2f, N=%d", topo.graph, topo.density, run.n_agents)
+        log.info("topology service up (pid %d): %s graph, density %.2f, N=%d", os.getpid(), topo.graph, topo.density, run.n_agents)
         while not stopping:
             item = inbox.get(0.5)
             if item is None:

@@ -1,0 +1,78 @@
+"""Run the real launcher (real OS processes, real Zenoh on loopback) from tests, and always clean up."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+LAUNCHER = ROOT / "launch" / "run_swarm.py"
+# Small and fast: batch 25 = one episode, so every episode from the first does a gradient step.
+FAST = ["--batch-size", "25", "--buffer-size", "5000", "--hidden", "32", "--checkpoint-every", "0"]
+
+
+@contextmanager
+def swarm(out: Path, *args: str, timeout_s: float = 240.0):
+    """Start run_swarm in its own process group; yields the Popen; kills the whole group on exit."""
+    cmd = [sys.executable, str(LAUNCHER), "--out", str(out), "--quiet", *args]
+    log = open(out.parent / f"{out.name}.launcher.log", "w")
+    proc = subprocess.Popen(cmd, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    proc.deadline = time.monotonic() + timeout_s
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait()
+        else:
+            try:  # children of a finished launcher must be gone too
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        log.close()
+
+
+def finish(proc: subprocess.Popen) -> int:
+    return proc.wait(timeout=max(1.0, proc.deadline - time.monotonic()))
+
+
+def run(out: Path, *args: str, timeout_s: float = 240.0) -> int:
+    with swarm(out, *args, timeout_s=timeout_s) as proc:
+        return finish(proc)
+
+
+def launcher_log(out: Path) -> str:
+    return (out.parent / f"{out.name}.launcher.log").read_text(errors="replace")
+
+
+def wait_for_file(path: Path, timeout_s: float, proc: subprocess.Popen | None = None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"launcher exited ({proc.returncode}) before {path} appeared")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{path} did not appear within {timeout_s} s")
+        time.sleep(0.05)
+
+
+def rows(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def config(out: Path) -> dict:
+    return json.loads((out / "config.json").read_text())
+
+
+def id_list(text: str) -> set[int]:
+    return {int(x) for x in text.split(";") if x != ""}
