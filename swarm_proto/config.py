@@ -39,14 +39,21 @@ def _base_type(hint):
     return hint
 
 
+def _check_item(value: Any, item: type) -> bool:
+    if item is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    return isinstance(value, item) and not (item is int and isinstance(value, bool))
+
+
 def _check_type(cls: type, name: str, value: Any, hint) -> Any:
     optional = typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint)
     base = _base_type(hint)
     if value is None and optional:
         return value
     if typing.get_origin(base) is tuple:
-        if isinstance(value, (list, tuple)) and all(isinstance(v, str) for v in value):
-            return tuple(value)
+        item = (typing.get_args(base) or (str,))[0]
+        if isinstance(value, (list, tuple)) and all(_check_item(v, item) for v in value):
+            return tuple(float(v) if item is float else v for v in value)
     elif base is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     elif isinstance(value, base) and not (base is int and isinstance(value, bool)):

@@ -20,12 +20,13 @@ from __future__ import annotations
 import re
 
 PREFIX = "dpdac"
-_RUN_ID = re.compile(r"^[A-Za-z0-9_\-.]{1,64}$")
+_RUN_ID = re.compile(r"[A-Za-z0-9_\-.]{1,64}")
+_INDEX = re.compile(r"0|[1-9][0-9]{0,8}")  # canonical decimal, ASCII only
 
 
 def check_run_id(run_id: str) -> str:
     """Run ids become key chunks: no '/', '*', '$', '?', '#' or spaces."""
-    if not _RUN_ID.match(run_id):
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
         raise ValueError(f"invalid run id {run_id!r}: use 1-64 of [A-Za-z0-9_-.]")
     return run_id
 
@@ -93,21 +94,21 @@ def parse_agent_key(run_id: str, key: str, leaf: str) -> int:
     if not key.startswith(head) or not key.endswith("/" + leaf):
         raise ValueError(f"not an agent {leaf} key: {key!r}")
     index = key[len(head):-len(leaf) - 1]
-    if not index.isdigit():
+    if not _INDEX.fullmatch(index):
         raise ValueError(f"bad agent index in key {key!r}")
     return int(index)
 
 
 def parse_alive_agent(run_id: str, key: str) -> int:
     head = f"{_base(run_id)}/alive/agent/"
-    if not key.startswith(head) or not key[len(head):].isdigit():
+    if not key.startswith(head) or not _INDEX.fullmatch(key[len(head):]):
         raise ValueError(f"not an agent liveliness key: {key!r}")
     return int(key[len(head):])
 
 
 def parse_topology_key(run_id: str, key: str) -> tuple[int, int]:
     """(round, agent) of a topology query key."""
-    m = re.fullmatch(re.escape(_base(run_id)) + r"/topology/round/(\d+)/agent/(\d+)", key)
+    m = re.fullmatch(re.escape(_base(run_id)) + rf"/topology/round/({_INDEX.pattern})/agent/({_INDEX.pattern})", key)
     if not m:
         raise ValueError(f"not a topology key: {key!r}")
     return int(m.group(1)), int(m.group(2))

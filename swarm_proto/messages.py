@@ -189,7 +189,7 @@ MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Reward, Action, Ready, Ack, Par
 # --- encoding ------------------------------------------------------------------------------------------------
 def _pack_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        arr = np.ascontiguousarray(obj)
+        arr = obj if obj.flags.c_contiguous else obj.copy(order="C")  # (ascontiguousarray makes 0-d 1-d)
         dtype = arr.dtype.newbyteorder("<") if arr.dtype.byteorder == ">" else arr.dtype
         arr = arr.astype(dtype, copy=False)
         if arr.dtype.str not in _DTYPES:
@@ -290,6 +290,10 @@ def decode_any_sender(payload: bytes, expect: type, run_id: str) -> tuple[Any, A
         raise ProtocolError(Reject.DECODE, f"not msgpack ({type(exc).__name__})") from None
     if not isinstance(envelope, dict) or not {"v", "type", "run", "src", "body"} <= envelope.keys():
         raise ProtocolError(Reject.DECODE, "not a message envelope")
+    for name, kinds, reason in (("v", (int,), Reject.SCHEMA_VERSION), ("type", (str,), Reject.MSG_TYPE),
+                                ("run", (str,), Reject.RUN_ID), ("src", (int, str), Reject.SENDER)):
+        if type(envelope[name]) not in kinds:  # exact types: no bools, no arrays, nothing that compares oddly
+            raise ProtocolError(reason, f"envelope field {name!r} is a {type(envelope[name]).__name__}")
     if envelope["v"] != SCHEMA_VERSION:
         raise ProtocolError(Reject.SCHEMA_VERSION, f"version {envelope['v']!r}, expected {SCHEMA_VERSION}")
     if envelope["type"] != expect.TYPE:

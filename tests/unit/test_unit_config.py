@@ -136,9 +136,6 @@ class IntTuple:
     sizes: tuple[int, ...] = (1, 2)
 
 
-@pytest.mark.xfail(strict=True, reason="_check_type accepts a tuple field only if every element is a str, so a "
-                                       "tuple[int, ...] field that add_dataclass_args parses with type=int "
-                                       "(and that config.json stores as a list of ints) is rejected by build")
 def test_int_tuple_field_from_flags_and_json(tmp_path):
     ns = _parser(IntTuple).parse_args(["--sizes", "4", "5"])
     assert overrides_from_args(ns, IntTuple) == {"sizes": [4, 5]}

@@ -94,8 +94,6 @@ def test_check_run_id_rejects(rid):
         keys.check_run_id(rid)
 
 
-@pytest.mark.xfail(strict=True, reason="_RUN_ID uses '$' with re.match, and '$' also matches before a trailing "
-                                       "newline, so 'abc\\n' is accepted as a run id")
 def test_check_run_id_rejects_trailing_newline():
     with pytest.raises(ValueError):
         keys.check_run_id("abc\n")

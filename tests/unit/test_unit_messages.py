@@ -104,8 +104,6 @@ def test_empty_arrays_round_trip():
         assert out.shape == arr.shape and out.dtype == arr.dtype and out.tobytes() == arr.tobytes() == b""
 
 
-@pytest.mark.xfail(strict=True, reason="_pack_default calls np.ascontiguousarray, which turns a 0-d array into "
-                                       "shape (1,), so the shape does not survive the round trip")
 def test_zero_dim_array_keeps_its_shape():
     arr = np.array(2.5, np.float32)
     out = decode(encode(Action(episode=0, t=0, action=arr), RUN, 0), Action, RUN, 0).action
@@ -272,8 +270,6 @@ def test_int_array_may_hold_any_value_without_non_finite_reject():
     np.testing.assert_array_equal(out.action, [2**40, -5])
 
 
-@pytest.mark.xfail(strict=True, reason="decode compares envelope header fields with != and uses the result as a "
-                                       "bool; an array there raises ValueError instead of ProtocolError")
 @pytest.mark.parametrize("field", ["v", "type", "run", "src"])
 def test_array_in_envelope_header_is_a_protocol_error(field):
     env = _envelope()

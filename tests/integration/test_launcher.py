@@ -1,0 +1,89 @@
+"""The launcher's contract: bad flags fail fast with one line, a dying child stops the swarm with a non-zero
+status, Ctrl-C stops every child, and no process outlives the run."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from swarm_helpers import FAST, LAUNCHER, ROOT, finish, launcher_log, rows, swarm, wait_for_file
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as fh:  # a zombie is not alive
+        return fh.read().split()[2] != "Z"
+
+
+def _wait_gone(pids, timeout_s=20.0) -> list[int]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        left = [p for p in pids if _alive(p)]
+        if not left:
+            return []
+        time.sleep(0.05)
+    return [p for p in pids if _alive(p)]
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--agents", "0"], "n_agents"),
+    (["--graph", "ring"], "invalid choice"),
+    (["--lr-q", "fast"], "invalid float value"),
+    (["--round-timeout-s", "9"], "below the lease"),
+    (["--batch-size", "1000", "--buffer-size", "10"], "batch_size"),
+])
+def test_bad_flags_are_one_line_errors(tmp_path, flags, message):
+    proc = subprocess.run([sys.executable, str(LAUNCHER), "--out", str(tmp_path / "run"), *flags], cwd=str(ROOT),
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert message in proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert not (tmp_path / "run").exists()  # nothing started, nothing written
+
+
+def _start_and_wait(tmp_path, episodes=400):
+    out = tmp_path / "run"
+    ctx = swarm(out, "--agents", "3", "--episodes", str(episodes), *FAST)
+    proc = ctx.__enter__()
+    wait_for_file(out / "pids.json", 60, proc)
+    pids = json.loads((out / "pids.json").read_text())
+    deadline = time.monotonic() + 120
+    while not ((out / "metrics.csv").exists() and len(rows(out / "metrics.csv")) >= 2):
+        assert proc.poll() is None and time.monotonic() < deadline, launcher_log(out)
+        time.sleep(0.05)
+    return out, ctx, proc, pids
+
+
+def test_a_killed_agent_fails_the_run_and_stops_the_rest(tmp_path):
+    out, ctx, proc, pids = _start_and_wait(tmp_path)
+    try:
+        os.kill(pids["agent_1"], signal.SIGKILL)
+        rc = finish(proc)
+        assert rc == 1
+        assert "agent_1 exited with status -9" in launcher_log(out)
+        assert _wait_gone(pids.values()) == []
+        assert len(rows(out / "metrics.csv")) < 400
+    finally:
+        ctx.__exit__(None, None, None)
+
+
+def test_ctrl_c_stops_every_process(tmp_path):
+    out, ctx, proc, pids = _start_and_wait(tmp_path)
+    try:
+        proc.send_signal(signal.SIGINT)
+        assert finish(proc) == 130
+        assert _wait_gone(pids.values()) == []
+        assert "interrupted" in launcher_log(out)
+        assert (out / "curves.png").exists()  # what ran is still plotted
+    finally:
+        ctx.__exit__(None, None, None)
