@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from agent_node.algorithms import ALGORITHMS, algo
+
 # Table 2 values that differ between tasks: (b̄, l_π, l_λ, l_α). Other tasks take Formation's.
 TABLE2_PER_TASK = {
     "aggregation": (0.0, 3e-4, 3e-5, 3e-4),
@@ -16,6 +18,7 @@ TABLE2_PER_TASK = {
 class LearnerConfig:
     """Hyperparameters of one DPDAC-ER agent (Table 2). ``None`` means: the task's Table 2 value."""
 
+    algo: str = field(default="dpdac-er", metadata={"help": "algorithm (Table 1 row)", "choices": tuple(ALGORITHMS)})
     cost_threshold: float | None = field(default=None, metadata={"help": "undiscounted cost threshold b̄"})
     lr_q: float = field(default=5e-3, metadata={"help": "critic learning rate l_Q"})
     lr_pi: float | None = field(default=None, metadata={"help": "actor learning rate l_π"})
@@ -30,9 +33,15 @@ class LearnerConfig:
     batch_size: int = field(default=256, metadata={"help": "batch size |D_i|; training starts once B_i holds it"})
     gradient_steps: int = field(default=1, metadata={"help": "gradient steps per episode (paper: 1)"})
     hidden: int = field(default=128, metadata={"help": "hidden units of the actor's and critics' two layers"})
-    safe: bool = field(default=True, metadata={"help": "cost critic and λ (off: no constraint)"})
-    entropy: bool = field(default=True, metadata={"help": "entropy regularisation with learned α (off: α = 0)"})
+    critic: str = field(default="mlp", metadata={"help": "critic network: mlp over all (o_j, a_j), or the "
+                                                         "permutation-invariant gnn", "choices": ("mlp", "gnn")})
+    shaping_weight: float = field(default=0.0, metadata={"help": "w of the shaped reward r_i - w c_i (dac-er-shaped)"})
+    safe: bool = field(default=True, metadata={"help": "set by --algo: cost critic and λ"})
+    entropy: bool = field(default=True, metadata={"help": "set by --algo: learned α (else α = 0)"})
+    local_critic: bool = field(default=False, metadata={"help": "set by --algo: critics on (o_i, a_i) only"})
     checkpoint_every: int = field(default=50, metadata={"help": "write a checkpoint every K episodes (0: only at the end)"})
+    checkpoint_buffer_episodes: int = field(default=200, metadata={
+        "help": "how many of the latest episodes of the replay buffer a checkpoint keeps"})
     digest_size: int = field(default=256, metadata={"help": "length of the parameter sketch sent to the monitor"})
 
     def resolved(self, task: str) -> "LearnerConfig":
@@ -42,9 +51,14 @@ class LearnerConfig:
         out.lr_pi = lr_pi if self.lr_pi is None else self.lr_pi
         out.lr_lambda = lr_lambda if self.lr_lambda is None else self.lr_lambda
         out.lr_alpha = (out.lr_pi if self.lr_pi is not None else lr_alpha) if self.lr_alpha is None else self.lr_alpha
+        spec = algo(self.algo)
+        out.safe, out.entropy, out.local_critic = spec.safe, spec.entropy, spec.local_critic
         return out
 
     def validate(self) -> None:
+        algo(self.algo)
+        if self.shaping_weight and not algo(self.algo).shaped:
+            raise ValueError(f"--shaping-weight only applies to dac-er-shaped, not {self.algo}")
         if self.batch_size < 1 or self.buffer_size < self.batch_size:
             raise ValueError("need 1 <= batch_size <= buffer_size")
         if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:

@@ -20,6 +20,15 @@ from agent_node.networks import GaussianActor, MLPCritic
 CONSENSUS_GROUPS = ("critic_r", "critic_c", "actor", "lambda")
 
 
+def critic_class(name: str):
+    if name == "gnn":
+        from agent_node.gnn import GNNCritic
+        return GNNCritic
+    if name == "mlp":
+        return MLPCritic
+    raise ValueError(f"unknown critic {name!r}")
+
+
 def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) -> None:
     """ω̄ <- τ ω + (1 - τ) ω̄ (Algorithm 1, line 17)."""
     with torch.no_grad():
@@ -33,15 +42,17 @@ class Learner:
         self.agent, self.n_agents, self.cfg = agent, n_agents, cfg
         torch.manual_seed(seed)
         self.actor = GaussianActor(obs_dim, act_dim, cfg.hidden)
-        self.q1 = MLPCritic(n_agents, obs_dim, act_dim, cfg.hidden)
-        self.q2 = MLPCritic(n_agents, obs_dim, act_dim, cfg.hidden)
+        critic_cls = critic_class(cfg.critic)
+        critic_agents = 1 if cfg.local_critic else n_agents
+        self.q1 = critic_cls(critic_agents, obs_dim, act_dim, cfg.hidden)
+        self.q2 = critic_cls(critic_agents, obs_dim, act_dim, cfg.hidden)
         self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
         self.critic_r_opt = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr_q)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_pi)
         self.log_alpha = torch.tensor([cfg.log_alpha_init if cfg.entropy else -math.inf], requires_grad=cfg.entropy)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha) if cfg.entropy else None
         if cfg.safe:
-            self.qc = MLPCritic(n_agents, obs_dim, act_dim, cfg.hidden)
+            self.qc = critic_cls(critic_agents, obs_dim, act_dim, cfg.hidden)
             self.qc_target = copy.deepcopy(self.qc)
             self.critic_c_opt = torch.optim.Adam(self.qc.parameters(), lr=cfg.lr_q)
             self.log_lambda = torch.tensor([cfg.log_lambda_init], requires_grad=True)
@@ -72,6 +83,18 @@ class Learner:
         """Every agent's action from agent i's own policy (policy sharing): a (B,N,A), log π (B,N)."""
         return self.actor.sample(obs_BND)
 
+    def _own(self, logp_BN: torch.Tensor) -> torch.Tensor:
+        """log π of "this agent's" action: agent i's in a decentralized learner; a central learner stands for
+        every agent, so it takes the mean over agents (N α mean_j log π_j = α Σ_j log π_j in the target)."""
+        return logp_BN[:, self.agent]
+
+    def _view(self, obs_BND: torch.Tensor, act_BNA: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the critics see: every agent's (o_j, a_j), or only (o_i, a_i) for the local critic (J.5)."""
+        if self.cfg.local_critic:
+            i = self.agent
+            return obs_BND[:, i:i + 1], act_BNA[:, i:i + 1]
+        return obs_BND, act_BNA
+
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         """One gradient step of (13)-(16) and the soft target update on a batch from B_i."""
         obs = torch.as_tensor(batch["obs"])
@@ -80,32 +103,38 @@ class Learner:
         reward = torch.as_tensor(batch["reward"])
         cost = torch.as_tensor(batch["cost"])
         term = torch.as_tensor(batch["terminated"])
-        i, alpha, lam = self.agent, self.alpha, self.lam
+        alpha, lam = self.alpha, self.lam
         stats: dict[str, float] = {}
 
+        if self.cfg.shaping_weight:
+            reward = reward - self.cfg.shaping_weight * cost   # appendix J.6: r_i - w c_i
+        view = self._view
         with torch.no_grad():
             a_next, logp_next = self._policy_all(next_obs)
-            qc_next = self.qc_target(next_obs, a_next) if self.cfg.safe else None
-            y_r, y_c = critic_targets(reward, cost, term, self.q1_target(next_obs, a_next),
-                                      self.q2_target(next_obs, a_next), qc_next, logp_next[:, i], alpha,
-                                      self.cfg.gamma, self.n_agents)
-        loss_r = critic_loss(self.q1(obs, act), y_r) + critic_loss(self.q2(obs, act), y_r)
+            nxt = view(next_obs, a_next)
+            qc_next = self.qc_target(*nxt) if self.cfg.safe else None
+            y_r, y_c = critic_targets(reward, cost, term, self.q1_target(*nxt), self.q2_target(*nxt), qc_next,
+                                      self._own(logp_next), alpha, self.cfg.gamma, self.n_agents)
+        now = view(obs, act)
+        loss_r = critic_loss(self.q1(*now), y_r) + critic_loss(self.q2(*now), y_r)
         self.critic_r_opt.zero_grad()
         loss_r.backward()
         self.critic_r_opt.step()
         stats["loss_critic_r"] = loss_r.item()
         if self.cfg.safe:
-            qc_buffer = self.qc(obs, act)
-            loss_c = critic_loss(qc_buffer, y_c)
+            loss_c = critic_loss(self.qc(*now), y_c)
             self.critic_c_opt.zero_grad()
             loss_c.backward()
             self.critic_c_opt.step()
             stats["loss_critic_c"] = loss_c.item()
 
         a_new, logp_new = self._policy_all(obs)
-        q_r = torch.min(self.q1(obs, a_new), self.q2(obs, a_new))
-        q_c = self.qc(obs, a_new) if self.cfg.safe else None
-        loss_pi = actor_loss(logp_new.sum(1), q_r, q_c, alpha, lam)
+        new = view(obs, a_new)
+        q_r = torch.min(self.q1(*new), self.q2(*new))
+        q_c = self.qc(*new) if self.cfg.safe else None
+        # (14): α Σ_j log π_θi(a_j|o_j); with the local critic (57) only the agent's own term enters
+        logp_actor = self._own(logp_new) if self.cfg.local_critic else logp_new.sum(1)
+        loss_pi = actor_loss(logp_actor, q_r, q_c, alpha, lam)
         self.actor_opt.zero_grad()
         loss_pi.backward()
         self.actor_opt.step()
@@ -113,7 +142,7 @@ class Learner:
 
         if self.cfg.safe:
             with torch.no_grad():
-                qc_buffer = self.qc(obs, act)
+                qc_buffer = self.qc(*now)
             loss_d = dual_loss(self.log_lambda.exp(), qc_buffer, self.threshold)
             self.lambda_opt.zero_grad()
             loss_d.backward()
@@ -121,12 +150,12 @@ class Learner:
             stats["loss_dual"] = loss_d.item()
             stats["qc_mean"] = qc_buffer.mean().item()
         if self.cfg.entropy:
-            loss_a = temperature_loss(self.log_alpha, logp_new[:, i], self.cfg.target_entropy)
+            loss_a = temperature_loss(self.log_alpha, self._own(logp_new), self.cfg.target_entropy)
             self.alpha_opt.zero_grad()
             loss_a.backward()
             self.alpha_opt.step()
             stats["loss_alpha"] = loss_a.item()
-        stats["entropy"] = -logp_new[:, i].detach().mean().item()
+        stats["entropy"] = -self._own(logp_new).detach().mean().item()
 
         soft_update(self.q1_target, self.q1, self.cfg.tau)
         soft_update(self.q2_target, self.q2, self.cfg.tau)
@@ -160,6 +189,10 @@ class Learner:
                 vector_to_parameters(torch.as_tensor(np.array(vectors[name], np.float32)), ps)
             if self.cfg.safe:
                 self.log_lambda.fill_(math.log(max(float(vectors["lambda"][0]), 1e-8)))
+
+    def model_counts(self) -> dict[str, int]:
+        """What this process holds, in Table 1's terms (a double-Q reward critic counts as one critic)."""
+        return {"reward_critics": 1, "cost_critics": int(self.cfg.safe), "actors": 1}
 
     def digest(self) -> np.ndarray:
         flat = np.concatenate([v for _, v in sorted(self.consensus_vectors().items())])

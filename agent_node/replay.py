@@ -54,5 +54,19 @@ class EpisodeReplay:
                 "cost": self.cost[slot, t], "next_obs": self.obs[slot, t + 1],
                 "terminated": self.terminated[slot, t]}
 
+    def recent(self, n_episodes: int) -> dict[str, np.ndarray]:
+        """The last ``n_episodes`` stored episodes, oldest first (what a checkpoint keeps of the buffer)."""
+        filled = min(self.episodes_added, self.slots)
+        n = min(n_episodes, filled)
+        order = [(self.next_slot - n + k) % self.slots for k in range(n)]
+        return {"obs": self.obs[order], "act": self.act[order], "reward": self.reward[order], "cost": self.cost[order],
+                "terminated": self.terminated[order], "length": self.length[order]}
+
+    def add_recent(self, part: dict[str, np.ndarray]) -> None:
+        for k, T in enumerate(part["length"]):
+            T = int(T)
+            self.add_episode(part["obs"][k, :T + 1], part["act"][k, :T], part["reward"][k, :T], part["cost"][k, :T],
+                             part["terminated"][k, :T])
+
     def nbytes(self) -> int:
         return sum(a.nbytes for a in (self.obs, self.act, self.reward, self.cost, self.terminated, self.length))

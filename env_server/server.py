@@ -20,6 +20,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import gymnasium
 import numpy as np
 from zenoh import SampleKind
 
@@ -38,6 +39,18 @@ class EnvConfig:
     """What the env server serves."""
 
     task_kwargs: str = field(default="", metadata={"help": "extra task arguments, e.g. 'size=0.05,max_cycles=25'"})
+
+
+def count_rows(path: Path) -> int:
+    if not path.exists():
+        return 0
+    with open(path, newline="") as fh:
+        return max(0, sum(1 for _ in csv.reader(fh)) - 1)
+
+
+def read_header(path: Path) -> list[str]:
+    with open(path, newline="") as fh:
+        return next(csv.reader(fh))
 
 
 def parse_task_kwargs(text: str) -> dict:
@@ -71,7 +84,9 @@ class EnvServer:
         if len(self.agents) != run.n_agents:
             raise ValueError(f"task has {len(self.agents)} agents, run has {run.n_agents}")
         self.obs_dim = int(np.prod(self.env.observation_space(self.agents[0]).shape))
-        self.act_dim = int(np.prod(self.env.action_space(self.agents[0]).shape))
+        space = self.env.action_space(self.agents[0])
+        self.n_actions = int(space.n) if isinstance(space, gymnasium.spaces.Discrete) else 0
+        self.act_dim = 1 if self.n_actions else int(np.prod(space.shape))
         self.inbox = Inbox()
         self.rejects = RejectCounter("env")
         self.stopping = False
@@ -81,6 +96,7 @@ class EnvServer:
         self.received = Counter()          # messages received per kind, to show nothing else ever arrives
         self.max_payload = 0
         self.missing_actions = 0
+        self.digest0: np.ndarray | None = None
 
     # --- inbound ------------------------------------------------------------------------------------------
     def pump(self, timeout_s: float) -> None:
@@ -119,7 +135,8 @@ class EnvServer:
                     raise ProtocolError(Reject.DUPLICATE, f"action {slot}")
                 if (msg.episode, msg.t) < self.clock:
                     raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
-                self.actions[slot] = np.clip(msg.action, -1.0, 1.0)
+                self.actions[slot] = (np.clip(np.round(msg.action), 0, self.n_actions - 1) if self.n_actions
+                                      else np.clip(msg.action, -1.0, 1.0))
             elif tag == "ready":
                 query = obj
                 msg, sender = decode_any_sender(payload, Ready, self.rid)
@@ -136,7 +153,8 @@ class EnvServer:
                 obj.drop()  # the query ends now, not when the object happens to be collected
 
     def ack(self) -> Ack:
-        return Ack(episode=self.next_episode, n_agents=self.run.n_agents, obs_dim=self.obs_dim, act_dim=self.act_dim)
+        return Ack(episode=self.next_episode, n_agents=self.run.n_agents, obs_dim=self.obs_dim, act_dim=self.act_dim,
+                   n_actions=self.n_actions)
 
     def wait_until(self, done, timeout_s: float) -> bool:
         deadline = Deadline(timeout_s)
@@ -147,13 +165,33 @@ class EnvServer:
         return True
 
     # --- the episode loop -----------------------------------------------------------------------------
+    def first_barrier(self, done: int) -> tuple[int, dict[int, Ready]]:
+        """Before the first episode of this process (a fresh run, a resumed one, or a restarted server), wait for
+        all N agents; start at the latest episode any of them is ready for (agents that lived through a server
+        restart already finished the episode it interrupted)."""
+        def latest() -> dict[int, Ready]:
+            out: dict[int, Ready] = {}
+            for e in sorted(self.ready):
+                if e >= done:
+                    out.update(self.ready[e])
+            return out
+        self.next_episode = done
+        self.wait_until(lambda: len(latest()) == self.run.n_agents, self.net.start_timeout_s)
+        reports = latest()
+        start = max([done, *(r.episode for r in reports.values())])
+        for e in [e for e in self.ready if e <= start]:
+            del self.ready[e]
+        self.first_episode = start
+        return start, reports
+
     def barrier(self, episode: int, timeout_s: float) -> dict[int, Ready]:
-        """Wait until every live agent (all N before the first episode) is ready for ``episode``."""
+        """Wait until every live agent is ready for ``episode`` (a dead one is not waited for)."""
         def all_in() -> bool:
             got = self.ready.get(episode, {})
-            expected = set(range(self.run.n_agents)) if episode == 0 else self.alive
-            return len(got) >= 1 and expected <= set(got)
+            return len(got) >= 1 and self.alive <= set(got)
         self.wait_until(all_in, timeout_s)
+        for e in [e for e in self.ready if e < episode]:   # reports for episodes already gone
+            del self.ready[e]
         return self.ready.pop(episode, {})
 
     def gather(self, episode: int, t: int) -> tuple[np.ndarray, int]:
@@ -168,6 +206,9 @@ class EnvServer:
             else:
                 joint[i] = a
         return joint, missing
+
+    def env_action(self, action: np.ndarray):
+        return int(action[0]) if self.n_actions else action
 
     def stacked(self, obs: dict) -> np.ndarray:
         return np.stack([np.asarray(obs[a], np.float32).reshape(-1) for a in self.agents])
@@ -186,7 +227,7 @@ class EnvServer:
         for t in range(self.run.episode_length):
             joint, miss = self.gather(episode, t)
             missing += miss
-            obs, rew, term, trunc, infos = self.env.step({a: joint[i] for i, a in enumerate(self.agents)})
+            obs, rew, term, trunc, infos = self.env.step({a: self.env_action(joint[i]) for i, a in enumerate(self.agents)})
             for i, a in enumerate(self.agents):
                 r, c = float(rew.get(a, 0.0)), float(infos.get(a, {}).get("cost", 0.0))
                 returns[i] += r
@@ -228,19 +269,23 @@ class EnvServer:
             decls.append(self.session.liveliness().declare_token(keys.alive(rid, "env")))
             log.info("env server up (pid %d) on %s: task %s, N=%d, obs %d, act %d", os.getpid(), self.net.rendezvous,
                      self.run.task, self.run.n_agents, self.obs_dim, self.act_dim)
-            reports = self.barrier(0, self.net.start_timeout_s)
+            metrics_path = out / "metrics.csv"
+            done = count_rows(metrics_path) if self.run.resume else 0
+            start, reports = self.first_barrier(done)
             if not reports:
                 log.error("no agent reported ready within %.0f s", self.net.start_timeout_s)
                 return 2
-            metrics_path = out / "metrics.csv"
-            with open(metrics_path, "w", newline="") as fh:
-                writer = None
-                for episode in range(self.run.episodes):
+            if start:
+                log.info("continuing at episode %d (%d logged)", start, done)
+            header = read_header(metrics_path) if done else None
+            with open(metrics_path, "a" if done else "w", newline="") as fh:
+                writer = csv.DictWriter(fh, fieldnames=header, extrasaction="ignore") if header else None
+                for episode in range(start, self.run.episodes):
                     self.playing = sorted(reports)
+                    self.next_episode = episode + 1   # what a process (re)joining now is told to be ready for
                     t0 = time.monotonic()
                     row = {"episode": episode, **self.play_episode(episode)}
                     t1 = time.monotonic()
-                    self.next_episode = episode + 1
                     reports = self.barrier(episode + 1, self.net.barrier_timeout_s)
                     if self.stopping:
                         break
@@ -279,8 +324,17 @@ class EnvServer:
             row[f"lambda_{i}"] = s.get("lambda", "")
             row[f"alpha_{i}"] = s.get("alpha", "")
         digests = [r.digest for r in reports.values()]
-        row["disagreement"] = (disagreement(np.stack(digests))
-                               if digests and len({d.shape for d in digests}) == 1 else "")
+        same = bool(digests) and len({d.shape for d in digests}) == 1
+        row["disagreement"] = disagreement(np.stack(digests)) if same else ""
+        # drift of the network average (meaningful with learning off): sketches are linear, so the mean of the
+        # sketches is the sketch of the mean
+        if same and len(digests) == self.run.n_agents:
+            mean = np.mean(digests, axis=0)
+            if self.digest0 is None:
+                self.digest0 = mean
+            row["average_drift"] = float(np.linalg.norm(mean - self.digest0) / max(np.linalg.norm(self.digest0), 1e-12))
+        else:
+            row["average_drift"] = ""
         row["neighbours_missing"] = sum(s.get("neighbours_missing", 0) for s in stats)
         row["agent_rejects"] = sum(s.get("rejected", 0) for s in stats)
         row["env_rejects"] = self.rejects.total()
@@ -290,9 +344,11 @@ class EnvServer:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m env_server", description=__doc__)
     parser.add_argument("--config", required=True, type=Path, help="the run's config.json")
+    parser.add_argument("--resume", action="store_true", help="continue the run folder's metrics (a restart)")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s env %(levelname)s %(message)s")
     run = read_section(args.config, "run", RunConfig)
+    run.resume = run.resume or args.resume
     net = read_section(args.config, "net", NetConfig)
     env_cfg = read_section(args.config, "env", EnvConfig)
     return EnvServer(run, net, env_cfg).serve()

@@ -13,6 +13,7 @@ import argparse
 import json
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -25,8 +26,10 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
+from agent_node.algorithms import algo  # noqa: E402
 from agent_node.config import LearnerConfig  # noqa: E402
-from env_server.server import EnvConfig  # noqa: E402
+from env_server.server import EnvConfig, count_rows  # noqa: E402
+from launch.faults import Fault, FaultKind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
 from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
 from swarm_proto.session import NetConfig  # noqa: E402
@@ -36,6 +39,13 @@ log = logging.getLogger("run_swarm")
 SECTIONS = {"run": RunConfig, "net": NetConfig, "env": EnvConfig, "topology": TopologyConfig,
             "learner": LearnerConfig}
 STOP_GRACE_S = 10.0
+# set by --algo, or by the launcher itself
+SKIPPED_FLAGS = {RunConfig: ("resume",), LearnerConfig: ("safe", "entropy", "local_critic")}
+
+
+def _linear_config():
+    from agent_node.linear import LinearConfig
+    return LinearConfig
 
 
 def write_json(path: Path, obj) -> None:
@@ -50,53 +60,132 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+ROLES = ("env", "topology", "agents")
+
+
+def parse_agent_ids(text: str, n_agents: int) -> list[int]:
+    """``3-5,7`` -> [3, 4, 5, 7]."""
+    ids: set[int] = set()
+    for part in filter(None, text.split(",")):
+        lo, dash, hi = part.partition("-")
+        try:
+            ids.update(range(int(lo), int(hi) + 1) if dash else [int(lo)])
+        except ValueError:
+            raise ValueError(f"bad --agent-ids part {part!r}: use e.g. 0-2,5") from None
+    bad = sorted(i for i in ids if not 0 <= i < n_agents)
+    if bad or not ids:
+        raise ValueError(f"--agent-ids must name agents in [0, {n_agents}), got {text!r}")
+    return sorted(ids)
+
+
 def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
     parser = argparse.ArgumentParser(prog="run_swarm", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     for cls in SECTIONS.values():
-        add_dataclass_args(parser, cls, skip=("run_id",) if cls is RunConfig else ())
-    parser.add_argument("--quiet", action="store_true", help="print only the summary")
+        add_dataclass_args(parser, cls, skip=SKIPPED_FLAGS.get(cls, ()))
+    add_dataclass_args(parser, _linear_config(), flag_prefix="linear_")
+    group = parser.add_argument_group("launcher")
+    group.add_argument("--resume", type=Path, metavar="RUN_DIR",
+                       help="continue a stopped run from its config.json and checkpoints (flags given override it)")
+    group.add_argument("--role", default="env,topology,agents",
+                       help="which roles to start on this host: any of env, topology, agents")
+    group.add_argument("--agent-ids", default="", help="which agents to start here, e.g. 3-5 (default: all)")
+    group.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                       help="a scheduled process fault, e.g. kill_agent:agent=1,at=10,restart_after=2 or "
+                            "pause_agent:agent=0,at=5,for=4 or kill_env:at=8,restart_after=1 (repeatable)")
+    group.add_argument("--random-faults", type=int, default=0, metavar="K",
+                       help="add K process faults drawn from the run seed")
+    group.add_argument("--quiet", action="store_true", help="print only the summary")
     args = parser.parse_args(argv)
     sections = {}
     try:
+        previous = {}
+        if args.resume is not None:
+            cfg_path = args.resume / "config.json"
+            if not cfg_path.exists():
+                raise ValueError(f"--resume {args.resume}: no config.json there")
+            previous = json.loads(cfg_path.read_text())
         for name, cls in SECTIONS.items():
-            values = overrides_from_args(args, cls)
+            values = {**previous.get(name, {}), **overrides_from_args(args, cls)}
             if cls is RunConfig:
-                values["run_id"] = "r" + uuid.uuid4().hex[:10]
-            if cls is NetConfig and "rendezvous" not in values:
+                values.setdefault("run_id", "r" + uuid.uuid4().hex[:10])
+                if args.resume is not None:
+                    values.update(resume=True, out_dir=str(args.resume))
+                    if "run_id" not in overrides_from_args(args, cls):
+                        values["run_id"] = "r" + uuid.uuid4().hex[:10]
+            if cls is NetConfig and "rendezvous" not in overrides_from_args(args, cls) and (
+                    args.resume is not None or "rendezvous" not in values):
                 values["rendezvous"] = f"tcp/127.0.0.1:{free_port()}"
             sections[name] = build(cls, values)
         sections["learner"] = sections["learner"].resolved(sections["run"].task)
         sections["learner"].validate()
+        spec = algo(sections["learner"].algo)
+        linear_values = {**previous.get("linear", {}), **overrides_from_args(args, _linear_config())}
+        if spec.linear:
+            sections["linear"] = build(_linear_config(), linear_values)
+        elif linear_values:
+            raise ValueError(f"{', '.join(linear_values)} only apply to dpdac-linear")
+        if (sections["run"].task == "toy") != spec.linear:
+            raise ValueError("the toy task (discrete actions) goes with --algo dpdac-linear, and only it")
+        run = sections["run"]
+        args.roles = [r.strip() for r in args.role.split(",") if r.strip()]
+        if not args.roles or set(args.roles) - set(ROLES):
+            raise ValueError(f"--role takes a comma list of {', '.join(ROLES)}, got {args.role!r}")
+        args.agent_list = (parse_agent_ids(args.agent_ids, run.n_agents) if args.agent_ids
+                           else list(range(run.n_agents)))
+        args.faults = [parse_fault(f, run.n_agents) for f in args.fault]
+        args.faults += random_schedule(args.random_faults, run.episodes, run.n_agents, run.seed)
+        if args.faults and not spec.decentralized:
+            raise ValueError("process faults need agent processes; the central baselines run one learner")
+        out = Path(run.out_dir)
+        if args.resume is None and "env" in args.roles and (out / "metrics.csv").exists():
+            raise ValueError(f"{out} already holds a run: continue it with --resume {out}, or choose another --out")
     except ValueError as err:
         parser.error(str(err))
     return args, sections
 
 
 class Swarm:
-    """The child processes of one run."""
+    """The child processes of one run on this host, and the process faults the launcher injects into them."""
 
-    def __init__(self, out: Path, n_agents: int, config: Path):
+    def __init__(self, out: Path, config: Path, roles: list[str], agent_ids: list[int], central: bool):
         self.out, self.config = out, config
         (out / "logs").mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
-                   OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        self.env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
+                        PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+        self.commands: dict[str, list[str]] = {}
+        if "env" in roles:
+            self.commands["env_server"] = ["-m", "env_server"]
+        if "topology" in roles:
+            self.commands["topology"] = ["-m", "topology"]
+        if "agents" in roles:
+            if central:
+                self.commands["central"] = ["-m", "agent_node", "--central"]
+            else:
+                for i in agent_ids:
+                    self.commands[f"agent_{i}"] = ["-m", "agent_node", "--agent-id", str(i)]
         self.procs: dict[str, subprocess.Popen] = {}
-        roles = [("env_server", ["-m", "env_server"]), ("topology", ["-m", "topology"])]
-        roles += [(f"agent_{i}", ["-m", "agent_node", "--agent-id", str(i)]) for i in range(n_agents)]
-        for name, args in roles:
-            logf = open(out / "logs" / f"{name}.log", "w")
-            self.procs[name] = subprocess.Popen([sys.executable, *args, "--config", str(config)], stdout=logf,
-                                                stderr=subprocess.STDOUT, env=env, cwd=str(ROOT))
-            logf.close()
-        write_json(out / "pids.json", {name: p.pid for name, p in self.procs.items()})
+        self.down: set[str] = set()     # killed by a fault, waiting for their restart
+        for name in self.commands:
+            self.start(name)
+
+    def start(self, name: str, *extra: str) -> None:
+        with open(self.out / "logs" / f"{name}.log", "a") as logf:
+            self.procs[name] = subprocess.Popen([sys.executable, *self.commands[name], "--config", str(self.config),
+                                                 *extra], stdout=logf, stderr=subprocess.STDOUT, env=self.env,
+                                                cwd=str(ROOT))
+        self.down.discard(name)
+        pids = self.out / "pids.json"
+        known = json.loads(pids.read_text()) if pids.exists() else {}
+        write_json(pids, {**known, name: self.procs[name].pid})
 
     def failed(self) -> list[tuple[str, int]]:
-        return [(n, p.returncode) for n, p in self.procs.items() if p.poll() not in (None, 0)]
+        return [(n, p.returncode) for n, p in self.procs.items() if n not in self.down and p.poll() not in (None, 0)]
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
         for p in self.procs.values():
             if p.poll() is None:
+                p.send_signal(signal.SIGCONT)   # a paused child cannot act on SIGTERM
                 p.send_signal(signal.SIGTERM)
         deadline = time.monotonic() + grace_s
         for p in self.procs.values():
@@ -109,6 +198,50 @@ class Swarm:
     def tail(self, name: str, lines: int = 8) -> str:
         text = (self.out / "logs" / f"{name}.log").read_text(errors="replace").splitlines()
         return "\n".join("    " + line for line in text[-lines:])
+
+
+class FaultInjector:
+    """Carries out the scheduled process faults as the run reaches their episodes; logs each to faults.csv."""
+
+    def __init__(self, swarm: Swarm, faults: list[Fault], out: Path):
+        self.swarm, self.pending = swarm, sorted(faults, key=lambda f: f.at_episode)
+        self.timers: list[tuple[float, str, str]] = []   # (when, action, target)
+        self.path = out / "faults.csv"
+        if faults and not self.path.exists():
+            self.path.write_text("time_s,episode,kind,target,action\n")
+        self.started = time.monotonic()
+
+    def _log(self, episode: int, kind: str, target: str, action: str) -> None:
+        with open(self.path, "a") as fh:
+            fh.write(f"{time.monotonic() - self.started:.3f},{episode},{kind},{target},{action}\n")
+        log.info("fault: %s %s at episode %d", action, target, episode)
+
+    def poll(self, episodes_done: int) -> None:
+        now = time.monotonic()
+        while self.pending and self.pending[0].at_episode <= episodes_done:
+            fault = self.pending.pop(0)
+            target = fault.target()
+            proc = self.swarm.procs.get(target)
+            if proc is None or proc.poll() is not None:
+                continue
+            if fault.kind is FaultKind.PAUSE_AGENT:
+                proc.send_signal(signal.SIGSTOP)
+                self.timers.append((now + fault.seconds, "SIGCONT", target))
+                self._log(episodes_done, fault.kind.value, target, "SIGSTOP")
+            else:
+                self.swarm.down.add(target)
+                proc.kill()
+                proc.wait()
+                self.timers.append((now + fault.seconds, "restart", target))
+                self._log(episodes_done, fault.kind.value, target, "SIGKILL")
+        for timer in [t for t in self.timers if t[0] <= now]:
+            self.timers.remove(timer)
+            _, action, target = timer
+            if action == "SIGCONT":
+                self.swarm.procs[target].send_signal(signal.SIGCONT)
+            else:
+                self.swarm.start(target, *(["--resume"] if target == "env_server" else []))
+            self._log(episodes_done, "", target, action)
 
 
 def progress_line(metrics: Path, episodes: int, started: float) -> str | None:
@@ -132,19 +265,24 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(run.out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
     run.out_dir = str(out)
+    if not run.resume:   # a fresh run: nothing of an earlier, unfinished one may leak into it
+        for stale in [*out.glob("agent_*.csv"), *out.glob("central.csv"), out / "pids.json", out / "faults.csv"]:
+            stale.unlink(missing_ok=True)
+        for folder in ("checkpoints", "models"):
+            shutil.rmtree(out / folder, ignore_errors=True)
     config = out / "config.json"
     write_config(config, sections)
     metrics = out / "metrics.csv"
-    if metrics.exists():
-        metrics.unlink()
-    log.info("run %s: %d agents on %s for %d episodes -> %s", run.run_id, run.n_agents, run.task, run.episodes, out)
+    has_env = "env" in args.roles
+    log.info("run %s: %s, %d agents on %s for %d episodes -> %s%s", run.run_id, sections["learner"].algo,
+             run.n_agents, run.task, run.episodes, out, " (resumed)" if run.resume else "")
     started = time.monotonic()
-    swarm = Swarm(out, run.n_agents, config)
+    swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized)
+    injector = FaultInjector(swarm, args.faults, out)
     status = 0
     last_print = 0.0
     try:
         while True:
-            env_rc = swarm.procs["env_server"].poll()
             bad = swarm.failed()
             if bad:
                 for name, rc in bad:
@@ -152,17 +290,21 @@ def main(argv: list[str] | None = None) -> int:
                               name, rc, swarm.tail(name))
                 status = 1
                 break
-            if env_rc == 0:
+            finished = (swarm.procs["env_server"].poll() == 0 and "env_server" not in swarm.down if has_env
+                        else all(p.poll() == 0 for p in swarm.procs.values()))
+            if finished:
                 deadline = time.monotonic() + STOP_GRACE_S + sections["net"].round_timeout_s
                 while time.monotonic() < deadline and any(p.poll() is None for p in swarm.procs.values()):
                     time.sleep(0.1)
                 break
-            if not args.quiet and time.monotonic() - last_print > 5.0:
+            if injector.pending or injector.timers:
+                injector.poll(count_rows(metrics))
+            if has_env and not args.quiet and time.monotonic() - last_print > 5.0:
                 line = progress_line(metrics, run.episodes, started)
                 if line:
                     log.info(line)
                 last_print = time.monotonic()
-            time.sleep(0.2)
+            time.sleep(0.1)
     except KeyboardInterrupt:
         log.warning("interrupted: stopping every process")
         status = 130
@@ -175,9 +317,11 @@ def main(argv: list[str] | None = None) -> int:
                 log.error("%s exited with status %d. Last lines of its log:\n%s", name, rc, swarm.tail(name))
             status = 1
     wall = time.monotonic() - started
-    if metrics.exists():
-        plot = plot_run(metrics, out / "curves.png", sections["learner"].cost_threshold,
-                        title=f"{run.task}, N={run.n_agents}, seed {run.seed}")
+    if metrics.exists() and has_env:
+        threshold = (sections["linear"].cost_threshold if "linear" in sections
+                     else sections["learner"].cost_threshold)
+        plot = plot_run(metrics, out / "curves.png", threshold,
+                        title=f"{sections['learner'].algo} on {run.task}, N={run.n_agents}, seed {run.seed}")
         line = progress_line(metrics, run.episodes, started)
         log.info("%s\nmetrics: %s\nplot:    %s\nlogs:    %s\nwall time %.1f s", line or "", metrics, plot,
                  out / "logs", wall)

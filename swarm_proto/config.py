@@ -62,8 +62,10 @@ def _check_type(cls: type, name: str, value: Any, hint) -> Any:
                      f"got {value!r}")
 
 
-def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
-    """One flag per field; defaults are left as None so that only what the user typed overrides."""
+def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = (),
+                       flag_prefix: str = "") -> None:
+    """One flag per field (``--<flag_prefix><field>``); defaults are left as None so that only what the user
+    typed overrides."""
     hints = typing.get_type_hints(cls)
     group = parser.add_argument_group(cls.__name__)
     for f in dataclasses.fields(cls):
@@ -80,7 +82,7 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, skip: tuple[s
         if "choices" in f.metadata:
             kwargs["choices"] = f.metadata["choices"]
             del kwargs["metavar"]
-        flags = [*f.metadata.get("aliases", ()), _flag(f.name)]
+        flags = [*f.metadata.get("aliases", ()), _flag(flag_prefix + f.name)]
         group.add_argument(*flags, dest=f"{cls.__name__}.{f.name}", **kwargs)
 
 
@@ -128,12 +130,15 @@ class RunConfig:
 
     run_id: str = dataclasses.field(default="run", metadata={
         "help": "run id, part of every key (1-64 of [A-Za-z0-9_-.]); the launcher picks a fresh one"})
-    task: str = dataclasses.field(default="formation", metadata={"help": "task the env server serves"})
+    task: str = dataclasses.field(default="formation", metadata={
+        "help": "task the env server serves", "choices": ("aggregation", "swapping", "formation", "formation3d", "toy")})
     n_agents: int = dataclasses.field(default=3, metadata={"help": "number of agents N", "aliases": ("--agents",)})
     episodes: int = dataclasses.field(default=300, metadata={"help": "training episodes M (Table 2: 20000)"})
     episode_length: int = dataclasses.field(default=25, metadata={"help": "episode length L (Table 2: 25)"})
     seed: int = dataclasses.field(default=0, metadata={"help": "master seed of the run"})
     out_dir: str = dataclasses.field(default="runs/default", metadata={"help": "run folder", "aliases": ("--out",)})
+    resume: bool = dataclasses.field(default=False, metadata={
+        "help": "continue the run in out_dir (set by run_swarm --resume)"})
 
     def validate(self) -> None:
         from swarm_proto.keys import check_run_id

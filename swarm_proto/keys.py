@@ -10,6 +10,7 @@ Grammar (``<run>`` is the run id, ``<i>``/``<j>`` agent indices, ``<k>`` a conse
     dpdac/<run>/agent/<i>/action              agent i -> env      Action: a_i of step t
     dpdac/<run>/agent/<i>/params              queryable of i      Params of round k, answered to round-k neighbours only
                                               selector parameters: round=<k>;from=<j>
+    dpdac/<run>/agent/<i>/verdict             agent j -> i        Verdict: did j get i's round-k parameters
     dpdac/<run>/topology/round/<k>/agent/<i>  queryable           Neighbours of i in round k and Metropolis weights (52)
     dpdac/<run>/alive/<role>[/<i>]            liveliness tokens   role in {env, topology, agent}
 
@@ -65,6 +66,10 @@ def all_agent_actions(run_id: str) -> str:
 
 def agent_params(run_id: str, agent: int) -> str:
     return f"{_base(run_id)}/agent/{agent}/params"
+
+
+def agent_verdict(run_id: str, agent: int) -> str:
+    return f"{_base(run_id)}/agent/{agent}/verdict"
 
 
 def params_selector(run_id: str, owner: int, round_k: int, requester: int) -> str:

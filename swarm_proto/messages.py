@@ -142,11 +142,12 @@ class Ack:
     and the spec of the served task (agents size their networks from it, so any ParallelEnv can be served)."""
 
     TYPE: ClassVar[str] = "ack"
-    FIELDS: ClassVar[dict] = {"episode": INT, "n_agents": INT, "obs_dim": INT, "act_dim": INT}
+    FIELDS: ClassVar[dict] = {"episode": INT, "n_agents": INT, "obs_dim": INT, "act_dim": INT, "n_actions": INT}
     episode: int
     n_agents: int
     obs_dim: int
     act_dim: int
+    n_actions: int = 0   # > 0: discrete actions, sent as a 1-element array holding the index
 
 
 @dataclass(frozen=True)
@@ -174,6 +175,17 @@ class Neighbours:
 
 
 @dataclass(frozen=True)
+class Verdict:
+    """Agent i -> its round-k neighbour j: whether i got j's round-k parameters. A link is used in the mix only
+    if both ends got each other's, so both ends drop a failed link and the network average is preserved."""
+
+    TYPE: ClassVar[str] = "verdict"
+    FIELDS: ClassVar[dict] = {"round": INT, "got": BOOL}
+    round: int
+    got: bool
+
+
+@dataclass(frozen=True)
 class Control:
     """Env server -> all: ``stop`` once the last episode's barrier has passed."""
 
@@ -183,7 +195,7 @@ class Control:
     episode: int
 
 
-MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Reward, Action, Ready, Ack, Params, Neighbours, Control)}
+MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Reward, Action, Ready, Ack, Params, Neighbours, Verdict, Control)}
 
 
 # --- encoding ------------------------------------------------------------------------------------------------
@@ -327,7 +339,7 @@ def check_index(value: int, upper: int, name: str) -> None:
 
 __all__ = [
     "SCHEMA_VERSION", "MAX_MESSAGE_BYTES", "Reject", "ProtocolError", "RejectCounter", "Step", "Reward",
-    "Action", "Ready", "Ack", "Params", "Neighbours", "Control", "MESSAGE_TYPES", "encode", "decode",
+    "Action", "Ready", "Ack", "Params", "Neighbours", "Verdict", "Control", "MESSAGE_TYPES", "encode", "decode",
     "decode_any_sender",
     "check_finite", "check_shape", "check_index",
 ]

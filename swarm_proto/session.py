@@ -44,6 +44,12 @@ class NetConfig:
         "help": "env server wait for all live agents to be ready for the next episode"})
     round_timeout_s: float = field(default=3.0, metadata={"help": "agent wait for its neighbours' parameters"})
     topology_timeout_s: float = field(default=2.0, metadata={"help": "agent wait for its round-k neighbours"})
+    verdict_grace_s: float = field(default=0.5, metadata={
+        "help": "after the round timeout, how long an agent still waits for a neighbour's verdict on their link"})
+    symmetric_links: bool = field(default=True, metadata={
+        "help": "use a link only if both ends got each other's parameters (keeps the network average)"})
+    transport_loss: float = field(default=0.0, metadata={
+        "help": "fault injection: an agent discards each neighbour's parameters with this probability"})
     start_timeout_s: float = field(default=120.0, metadata={
         "help": "how long a node waits for its peers at start-up and between episodes before giving up"})
 

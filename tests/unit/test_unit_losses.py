@@ -241,7 +241,7 @@ def test_learner_lambda_falls_with_zero_costs():
 
 
 def test_learner_without_safety_has_no_dual_variable():
-    learner = _learner(safe=False)
+    learner = _learner(algo="dac-er")  # --algo sets the switches: DAC-ER has no cost critic and no λ
     stats = learner.update(_batch(cost=10.0))
     assert learner.lam == 0.0
     assert "loss_dual" not in stats and "loss_critic_c" not in stats

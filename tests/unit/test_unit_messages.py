@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from swarm_proto import messages as m
 from swarm_proto.messages import (MAX_MESSAGE_BYTES, MESSAGE_TYPES, SCHEMA_VERSION, Ack, Action, Control, Neighbours,
-                                  Params, ProtocolError, Ready, Reject, RejectCounter, Reward, Step, check_index,
+                                  Params, ProtocolError, Ready, Reject, RejectCounter, Reward, Step, Verdict, check_index,
                                   check_shape, decode, decode_any_sender, encode)
 
 RUN = "run-1"
@@ -25,11 +25,12 @@ def _samples():
         "action": (Action(episode=3, t=7, action=np.array([0.5, -0.25], np.float32)), 2),
         "ready": (Ready(episode=4, stats={"loss_actor": 0.5, "qc_mean": -2.0},
                         digest=rng.normal(size=256).astype(np.float32)), 1),
-        "ack": (Ack(episode=4, n_agents=3, obs_dim=5, act_dim=2), "env"),
+        "ack": (Ack(episode=4, n_agents=3, obs_dim=5, act_dim=2, n_actions=0), "env"),
         "params": (Params(round=9, tensors={"actor": rng.normal(size=100).astype(np.float32),
                                             "lambda": np.array([1.5], np.float32)}), 0),
         "neighbours": (Neighbours(round=9, agent=1, neighbours=[0, 2], weights=np.array([1 / 3, 1 / 3]),
                                   self_weight=1 / 3), "topology"),
+        "verdict": (Verdict(round=9, got=True), 2),
         "control": (Control(command="stop", episode=300), "env"),
     }
 
@@ -73,7 +74,8 @@ def _reason(payload, expect, src="env"):
 
 # --- round trips -------------------------------------------------------------------------------------------
 def test_message_types_registry():
-    assert set(MESSAGE_TYPES) == {"step", "reward", "action", "ready", "ack", "params", "neighbours", "control"}
+    assert set(MESSAGE_TYPES) == {"step", "reward", "action", "ready", "ack", "params", "neighbours", "verdict",
+                                  "control"}
     assert set(SAMPLES) == set(MESSAGE_TYPES)
 
 
