@@ -73,8 +73,8 @@ class LinearConfig:
     """Hyperparameters of the theoretical DPDAC (6)-(8) with linear critics and a softmax-linear actor."""
 
     lr_critic: float = field(default=0.05, metadata={"help": "critic step size β_ω of (6) (Adam learning rate)"})
-    lr_actor: float = field(default=0.01, metadata={"help": "actor step size β_θ of (7) (Adam learning rate)"})
-    lr_lambda: float = field(default=0.002, metadata={"help": "dual step size β_λ of (8)"})
+    lr_actor: float = field(default=0.02, metadata={"help": "actor step size β_θ of (7) (Adam learning rate)"})
+    lr_lambda: float = field(default=0.001, metadata={"help": "dual step size β_λ of (8)"})
     alpha: float = field(default=0.01, metadata={"help": "entropy weight α (fixed; appendix H: 0.01)"})
     lambda_max: float = field(default=10.0, metadata={"help": "λ is projected onto [0, λ_max] (Γ_λ of (8))"})
     lambda_init: float = field(default=0.0, metadata={"help": "initial λ_i"})

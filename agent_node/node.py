@@ -600,12 +600,15 @@ class AgentNode:
             writer = csv.DictWriter(csv_file, fieldnames=header, extrasaction="ignore") if header else None
             episode = self.send_ready(ack.episode, self.net.start_timeout_s).episode
             while episode < self.run.episodes:
-                first = self.wait_for(lambda: next((s for (e, t), s in sorted(self.steps.items())
+                # the newest episode start: after a pause, episodes that went by meanwhile are not replayed
+                first = self.wait_for(lambda: next((s for (e, t), s in sorted(self.steps.items(), reverse=True)
                                                     if t == 0 and e >= episode), None),
                                       self.net.start_timeout_s, f"start of episode {episode}")
                 if first is None:
                     raise Stopped(f"no episode started within {self.net.start_timeout_s} s")
                 episode = self.current_episode = first.episode
+                for key in [k for k in self.steps if k[0] < episode]:
+                    del self.steps[key]
                 row = self.iterate(episode, first)
                 if writer is None:
                     writer = csv.DictWriter(csv_file, fieldnames=list(row) + [k for k in CSV_LOSSES if k not in row],

@@ -29,9 +29,12 @@ from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Reward, Step,
                                   check_shape, decode, decode_any_sender, encode)
-from swarm_proto.session import BLOCK, Deadline, Inbox, NetConfig, open_session
+from swarm_proto.session import BLOCK, DROP, Deadline, Inbox, NetConfig, open_session
 
 log = logging.getLogger("env")
+# Per-step messages (observations, rewards) may be dropped when one agent's link is congested: the step clock must
+# never wait on a frozen agent, and an agent that misses a step says so and skips the rest of that episode.
+PER_STEP = DROP
 
 
 @dataclass
@@ -142,7 +145,9 @@ class EnvServer:
                 msg, sender = decode_any_sender(payload, Ready, self.rid)
                 if type(sender) is not int or not 0 <= sender < self.run.n_agents:
                     raise ProtocolError(Reject.SENDER, f"ready from {sender!r}")
-                self.ready.setdefault(msg.episode, {})[sender] = msg
+                # late for an episode already under way (a restarted or resumed agent): ready for the next one
+                episode = max(msg.episode, self.next_episode)
+                self.ready.setdefault(episode, {})[sender] = msg
                 query.reply(keys.env_ready(self.rid), encode(self.ack(), self.rid, "env"), congestion_control=BLOCK)
         except ProtocolError as err:
             self.rejects.add(err, key)
@@ -178,7 +183,7 @@ class EnvServer:
         self.next_episode = done
         self.wait_until(lambda: len(latest()) == self.run.n_agents, self.net.start_timeout_s)
         reports = latest()
-        start = max([done, *(r.episode for r in reports.values())])
+        start = max([done, *(e for e in self.ready if self.ready[e])])
         for e in [e for e in self.ready if e <= start]:
             del self.ready[e]
         self.first_episode = start
@@ -219,7 +224,7 @@ class EnvServer:
         self.clock = (episode, 0)
         self.session.put(step_key, encode(Step(episode=episode, t=0, obs=self.stacked(obs), joint_action=None,
                                                done=False, terminated=False), self.rid, "env"),
-                         congestion_control=BLOCK)
+                         congestion_control=PER_STEP)
         returns = np.zeros(self.run.n_agents)
         costs = np.zeros(self.run.n_agents)
         missing = 0
@@ -234,13 +239,13 @@ class EnvServer:
                 costs[i] += c
                 self.session.put(keys.agent_reward(self.rid, i),
                                  encode(Reward(episode=episode, t=t, reward=r, cost=c), self.rid, "env"),
-                                 congestion_control=BLOCK)
+                                 congestion_control=PER_STEP)
             terminated = bool(term) and all(term.values())
             done = terminated or t + 1 == self.run.episode_length or (bool(trunc) and all(trunc.values()))
             self.clock = (episode, t + 1)
             self.session.put(step_key, encode(Step(episode=episode, t=t + 1, obs=self.stacked(obs),
                                                    joint_action=joint, done=done, terminated=terminated),
-                                              self.rid, "env"), congestion_control=BLOCK)
+                                              self.rid, "env"), congestion_control=PER_STEP)
             if done:
                 break
         for slot in [s for s in self.actions if s[:2] <= (episode, t)]:

@@ -71,6 +71,10 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool) -> zenoh.Config:
         "transport/link/tx/lease": net.lease_ms,
         "transport/shared_memory/enabled": net.shared_memory,
         "connect/retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2},
+        # a put or reply that blocks on a frozen peer closes that link after this long (Zenoh's default is 5 s
+        # per message), so no sender waits on a paused neighbour much past the round timeout
+        "transport/link/tx/queue/congestion_control/block/wait_before_close":
+            int(1e6 * min(net.round_timeout_s, net.lease_ms / 1000.0)),
     }
     if is_rendezvous:
         ours["listen/endpoints"] = [net.rendezvous, *net.listen]
@@ -128,3 +132,4 @@ class Deadline:
 
 
 BLOCK = zenoh.CongestionControl.BLOCK
+DROP = zenoh.CongestionControl.DROP

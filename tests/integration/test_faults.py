@@ -1,0 +1,130 @@
+"""Faults (issue 5): failed links keep W stochastic and consensus converging; killed, paused and restarted
+processes never stop the run; a restarted agent continues from its checkpoint."""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from swarm_helpers import FAST, config, id_list, launcher_log, rows, run
+from topology.graph import metropolis_weights, sample_graph
+
+pytestmark = pytest.mark.timeout(400)
+LEARNING_OFF = ["--lr-q", "0", "--lr-pi", "0", "--lr-lambda", "0", "--lr-alpha", "0"]
+QUICK_TIMEOUTS = ["--lease-ms", "2000", "--round-timeout-s", "1.0", "--topology-timeout-s", "1.0",
+                  "--verdict-grace-s", "0.3", "--barrier-timeout-s", "10"]
+
+
+def effective_rows(out, n_agents: int) -> list[float]:
+    """Σ_j w_eff(i, j) for every agent and round: the self weight actually used plus the weights of the links used."""
+    cfg = config(out)
+    seed, topo = cfg["run"]["seed"], cfg["topology"]
+    sums = []
+    for i in range(n_agents):
+        for r in rows(out / f"agent_{i}.csv"):
+            k = int(r["episode"])
+            w = metropolis_weights(sample_graph(n_agents, k, seed, topo["graph"], topo["density"],
+                                                topo["link_failure_rate"]))
+            used = id_list(r["received_from"])
+            assert used <= set(np.flatnonzero(w[i] > 0)) - {i}
+            sums.append(float(r["self_weight"]) + sum(w[i, j] for j in used))
+    return sums
+
+
+@pytest.mark.parametrize("fault", [["--link-failure-rate", "0.3"], ["--transport-loss", "0.3"]],
+                         ids=["graph-level", "transport-level"])
+def test_failed_links_keep_rows_stochastic_and_consensus_converging(tmp_path, fault):
+    out = tmp_path / "run"
+    rc = run(out, "--agents", "3", "--episodes", "50", "--density", "0.67", *fault, *LEARNING_OFF, *FAST)
+    assert rc == 0, launcher_log(out)
+    sums = effective_rows(out, 3)
+    assert len(sums) == 150 and np.allclose(sums, 1.0, atol=1e-6)
+    metrics = rows(out / "metrics.csv")
+    d = np.array([float(r["disagreement"]) for r in metrics])
+    assert d[-1] <= 1e-3 * d[0], d
+    # both ends of a failed link drop it, so the network average does not move (float32 rounding aside)
+    drift = np.array([float(r["average_drift"]) for r in metrics])
+    assert drift.max() < 1e-5, drift.max()
+    if "--link-failure-rate" in fault:   # the topology removed links: fewer neighbours than 2 links per round give
+        ends = sum(len(id_list(r["neighbours"])) for i in range(3) for r in rows(out / f"agent_{i}.csv"))
+        assert 0 < ends < 2 * 2 * 50, ends
+    else:                                # the agents discarded parameters and both ends dropped those links
+        last = [rows(out / f"agent_{i}.csv")[-1] for i in range(3)]
+        assert sum(int(r["params_dropped"]) for r in last) > 0
+        assert sum(int(r["links_dropped_by_peer"]) for r in last) > 0
+
+
+def test_one_sided_link_drops_move_the_average(tmp_path):
+    """The same transport loss without the verdict exchange: rows stay stochastic but the average drifts."""
+    out = tmp_path / "run"
+    rc = run(out, "--agents", "3", "--episodes", "30", "--density", "0.67", "--transport-loss", "0.3",
+             "--symmetric-links", "false", *LEARNING_OFF, *FAST)
+    assert rc == 0, launcher_log(out)
+    assert np.allclose(effective_rows(out, 3), 1.0, atol=1e-6)
+    drift = max(float(r["average_drift"]) for r in rows(out / "metrics.csv"))
+    assert drift > 1e-3, drift
+
+
+def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_stall_the_rest(tmp_path):
+    out = tmp_path / "run"
+    every = 5
+    episodes = 120
+    rc = run(out, "--agents", "3", "--episodes", str(episodes), "--checkpoint-every", str(every), *QUICK_TIMEOUTS,
+             "--fault", "kill_agent:agent=1,at=12,restart_after=0.5", "--fault", "pause_agent:agent=2,at=40,for=3",
+             *[f for f in FAST if f not in ("--checkpoint-every", "0")])
+    assert rc == 0, launcher_log(out)
+    faults = rows(out / "faults.csv")
+    killed_at = int(next(f["episode"] for f in faults if f["action"] == "SIGKILL"))
+    agent1 = rows(out / "agent_1.csv")
+    episodes1 = [int(r["episode"]) for r in agent1]
+    before = [r for r in agent1 if int(r["episode"]) < killed_at]
+    after = [r for r in agent1 if int(r["episode"]) > int(before[-1]["episode"])]
+    assert before and after, episodes1
+    log1 = (out / "logs" / "agent_1.log").read_text()
+    m = re.search(r"resumed from .* \(episode (\d+), λ ([\d.]+), α ([\d.]+)\)", log1)
+    assert m, log1[-2000:]
+    resumed = int(m.group(1))
+    assert killed_at - every <= resumed <= killed_at   # a checkpoint no older than K episodes
+    at_checkpoint = next(r for r in agent1 if int(r["episode"]) == resumed - 1)
+    assert float(m.group(2)) == pytest.approx(float(at_checkpoint["lambda"]), abs=1e-4)
+    assert float(m.group(3)) == pytest.approx(float(at_checkpoint["alpha"]), abs=1e-4)
+    # counters continue from the checkpoint: one more episode and one more gradient step per episode played
+    assert int(after[0]["episodes"]) == int(at_checkpoint["episodes"]) + 1
+    assert int(after[0]["gradient_steps"]) == int(at_checkpoint["gradient_steps"]) + 1
+    print(f"agent 1 killed at episode {killed_at}, resumed from the checkpoint of episode {resumed}, "
+          f"played again from episode {after[0]['episode']}")
+
+    metrics = rows(out / "metrics.csv")
+    assert [int(r["episode"]) for r in metrics] == list(range(episodes))
+    assert [int(r["episode"]) for r in rows(out / "agent_0.csv")] == list(range(episodes))   # never disturbed
+    resumed2 = [int(r["episode"]) for r in rows(out / "agent_2.csv") if int(r["episode"]) > 40]
+    assert resumed2 and resumed2[-1] == episodes - 1, "the paused agent did not come back"
+    # nobody waited past its timeouts: a round is bounded by topology + round + verdict grace, an episode by the
+    # lease (a paused agent is only noticed after one lease) plus a round
+    round_bound = 1.0 + 1.0 + 0.3 + 0.5
+    for i in (0, 1):
+        assert max(float(r["round_s"]) for r in rows(out / f"agent_{i}.csv")) < round_bound
+    assert max(float(r["episode_s"]) for r in metrics) < 2.0 + round_bound + 2.0
+    paused = [r for r in metrics if 41 <= int(r["episode"]) <= 43]
+    assert any(int(r["agents_ready"]) == 2 for r in paused), "the others waited for the paused agent"
+    assert int(metrics[-1]["agents_ready"]) == 3
+    print(f"agent 2 paused at episode 40 for 3 s, played again from episode {resumed2[0]}")
+
+
+def test_env_server_and_topology_restarts_are_survived(tmp_path):
+    out = tmp_path / "run"
+    rc = run(out, "--agents", "3", "--episodes", "50", *QUICK_TIMEOUTS, "--fault", "kill_topology:at=10,restart_after=0.5",
+             "--fault", "kill_env:at=25,restart_after=0.5", *FAST)
+    assert rc == 0, launcher_log(out)
+    metrics = rows(out / "metrics.csv")
+    logged = [int(r["episode"]) for r in metrics]
+    # the episode the env server died in is lost, every other one is logged once, in order
+    assert logged == sorted(set(logged)) and len(logged) >= 49 and logged[-1] == 49
+    assert int(metrics[-1]["agents_ready"]) == 3
+    for i in range(3):
+        agent_rows = rows(out / f"agent_{i}.csv")
+        assert int(agent_rows[-1]["episode"]) == 49
+        # agents never acted on a stale episode: every episode they played is one the env server logged or lost
+        assert set(int(r["episode"]) for r in agent_rows) <= set(range(50))
+    assert "continuing at episode" in (out / "logs" / "env_server.log").read_text()
