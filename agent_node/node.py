@@ -583,7 +583,7 @@ class AgentNode:
     def run_forever(self) -> int:
         torch.set_num_threads(1)
         signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stopping", True))
-        self.session = open_session(self.net)
+        self.session = open_session(self.net, name=self.name, agent=self.agent if self.agent >= 0 else None)
         decls = []
         csv_file = None
         try:

@@ -258,7 +258,7 @@ class EnvServer:
         signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stopping", True))
         out = Path(self.run.out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        self.session = open_session(self.net, is_rendezvous=True)
+        self.session = open_session(self.net, name="env_server", is_rendezvous=True)
         decls = []
         self.next_episode = 0
         self.first_episode = 0

@@ -37,7 +37,12 @@ class NetConfig:
     multicast: bool = field(default=False, metadata={"help": "enable multicast scouting"})
     shared_memory: bool = field(default=True, metadata={
         "help": "Zenoh shared memory between processes on one host (turn off across network namespaces)"})
-    zenoh_config: str = field(default="", metadata={"help": "a Zenoh JSON5 config file; its settings win"})
+    zenoh_config: str = field(default="", metadata={
+        "help": "a Zenoh JSON5 config file whose settings win; '{name}' in the path becomes the process's name "
+                "(env_server, topology, agent_3, central), e.g. for per-agent certificates"})
+    agent_port_base: int = field(default=0, metadata={
+        "help": "agents listen on port base+i (instead of a free port), so peers on other hosts can list them "
+                "in --connect for reconnection"})
     action_timeout_s: float = field(default=2.0, metadata={"help": "env server wait for the actions of a step"})
     step_timeout_s: float = field(default=5.0, metadata={"help": "agent wait for the next step within an episode"})
     barrier_timeout_s: float = field(default=30.0, metadata={
@@ -63,7 +68,14 @@ class NetConfig:
                 raise ValueError(f"{f.name} must be > 0")
 
 
-def zenoh_config(net: NetConfig, *, is_rendezvous: bool) -> zenoh.Config:
+def _with_port(endpoint: str, port: int) -> str:
+    """``tcp/10.0.0.2:0`` -> ``tcp/10.0.0.2:<port>`` (endpoint metadata after '#' is kept)."""
+    locator, hash_, meta = endpoint.partition("#")
+    head, _, _ = locator.rpartition(":")
+    return f"{head}:{port}{hash_}{meta}"
+
+
+def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: int | None = None) -> zenoh.Config:
     ours: dict[str, Any] = {
         "mode": "peer",
         "scouting/multicast/enabled": net.multicast,
@@ -80,10 +92,13 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool) -> zenoh.Config:
         ours["listen/endpoints"] = [net.rendezvous, *net.listen]
         ours["connect/endpoints"] = list(net.connect)
     else:
-        ours["listen/endpoints"] = list(net.listen) or ["tcp/127.0.0.1:0"]
+        listen = list(net.listen) or ["tcp/127.0.0.1:0"]
+        if agent is not None and net.agent_port_base:
+            listen = [_with_port(e, net.agent_port_base + agent) for e in listen]
+        ours["listen/endpoints"] = listen
         ours["connect/endpoints"] = [net.rendezvous, *net.connect]
     if net.zenoh_config:
-        conf = zenoh.Config.from_file(net.zenoh_config)
+        conf = zenoh.Config.from_file(net.zenoh_config.replace("{name}", name))
         default = zenoh.Config()
         for key, value in ours.items():
             if conf.get_json(key) == default.get_json(key):
@@ -97,8 +112,8 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool) -> zenoh.Config:
     return conf
 
 
-def open_session(net: NetConfig, *, is_rendezvous: bool = False) -> zenoh.Session:
-    return zenoh.open(zenoh_config(net, is_rendezvous=is_rendezvous))
+def open_session(net: NetConfig, *, name: str, is_rendezvous: bool = False, agent: int | None = None) -> zenoh.Session:
+    return zenoh.open(zenoh_config(net, is_rendezvous=is_rendezvous, name=name, agent=agent))
 
 
 class Inbox:

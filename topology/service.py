@@ -60,7 +60,7 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
     inbox = Inbox()
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(True))
-    session = open_session(net)
+    session = open_session(net, name="topology")
     decls = []
     answered = 0
     try:

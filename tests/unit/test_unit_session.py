@@ -38,3 +38,12 @@ def test_user_config_file_wins_where_it_sets_something(tmp_path):
     assert get(conf, "scouting/multicast/enabled") is True      # the user's
     assert get(conf, "mode") == "peer"                          # ours where the file is silent
     assert get(conf, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
+
+
+def test_agent_port_base_and_per_process_config_file(tmp_path):
+    net = NetConfig(listen=("tcp/10.0.0.2:0",), agent_port_base=7500)
+    assert get(zenoh_config(net, is_rendezvous=False, agent=3), "listen/endpoints") == ["tcp/10.0.0.2:7503"]
+    assert get(zenoh_config(net, is_rendezvous=False), "listen/endpoints") == ["tcp/10.0.0.2:0"]  # not an agent
+    (tmp_path / "agent_1.json5").write_text(json.dumps({"transport": {"link": {"tx": {"lease": 7777}}}}))
+    per_agent = NetConfig(zenoh_config=str(tmp_path / "{name}.json5"))
+    assert get(zenoh_config(per_agent, is_rendezvous=False, name="agent_1"), "transport/link/tx/lease") == 7777
