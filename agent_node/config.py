@@ -42,6 +42,10 @@ class LearnerConfig:
     checkpoint_every: int = field(default=50, metadata={"help": "write a checkpoint every K episodes (0: only at the end)"})
     checkpoint_buffer_episodes: int = field(default=200, metadata={
         "help": "how many of the latest episodes of the replay buffer a checkpoint keeps"})
+    max_param_norm: float = field(default=1e4, metadata={
+        "help": "a neighbour's parameter group with a larger norm is rejected (reason 'norm'): a failed link"})
+    robust_clip: float = field(default=0.0, metadata={
+        "help": "> 0: self-centred clipping x_i + Σ w clip(x_j - x_i, τ) for untrusted neighbours"})
     digest_size: int = field(default=256, metadata={"help": "length of the parameter sketch sent to the monitor"})
 
     def resolved(self, task: str) -> "LearnerConfig":

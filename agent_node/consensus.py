@@ -5,17 +5,28 @@ import numpy as np
 
 
 def mix(own: dict[str, np.ndarray], received: dict[int, dict[str, np.ndarray]], weights: dict[int, float],
-        self_weight: float) -> tuple[dict[str, np.ndarray], float]:
+        self_weight: float, clip: float = 0.0) -> tuple[dict[str, np.ndarray], float]:
     """Weighted average of own and neighbours' parameter vectors.
 
     A neighbour in ``weights`` whose vectors are missing from ``received`` is a failed link: its weight goes
-    to self, so the row stays stochastic. Returns the mixed vectors and the self weight actually used."""
+    to self, so the row stays stochastic. With ``clip`` > 0 the mix is self-centred clipping, for untrusted
+    neighbours: x_i + Σ_j w(i,j) clip(x_j - x_i, clip), each difference scaled down to norm ``clip`` at most
+    (the same as the plain average when no difference is that large). Returns the mixed vectors and the self
+    weight actually used."""
     w_self = self_weight + sum(w for j, w in weights.items() if j not in received)
     out = {}
     for name, x in own.items():
-        acc = w_self * x.astype(np.float64)
-        for j, params in received.items():
-            acc += weights[j] * params[name].astype(np.float64)
+        x64 = x.astype(np.float64)
+        if clip > 0:
+            acc = x64.copy()
+            for j, params in received.items():
+                diff = params[name].astype(np.float64) - x64
+                norm = float(np.linalg.norm(diff))
+                acc += weights[j] * (diff * min(1.0, clip / norm) if norm > 0 else diff)
+        else:
+            acc = w_self * x64
+            for j, params in received.items():
+                acc += weights[j] * params[name].astype(np.float64)
         out[name] = acc.astype(x.dtype)
     return out, w_self
 

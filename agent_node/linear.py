@@ -44,10 +44,19 @@ Choices where the paper is ambiguous or silent (all in ``LinearConfig``):
 * Monte Carlo size ``mc_samples`` = 32 joint actions per dual step (cheap: Q^c is linear).
 * λ's step is plain projected SGD, (8) literally (``lambda_optimizer="sgd"``); "adam" is an option.
   λ_max = 10 (sufficiently large: the toy game's multiplier is about 1). λ_0 = 0.
-* Adam (β = (0.9, 0.999), ε = 1e-8, as in Kingma & Ba) for critics and actor with constant learning rates
-  ordered critic > actor > dual (the timescales of Assumption 5); optionally decayed as
-  lr_t = lr / (1 + t / lr_decay_steps) (Assumption 5's decreasing step sizes) with ``lr_decay_steps`` > 0.
-  Adam moments are local and never mixed by consensus.
+* Adam (β = (0.9, 0.999), ε = 1e-8, as in Kingma & Ba) for critics and actor. Step sizes, tuned on the
+  toy game (N = 10, b = 4) and ordered critic > actor > dual as Assumption 5's timescales ask: Adam
+  learning rates 0.05 (critics) and 0.02 (actor), projected-SGD step 0.001 (λ). They are constant by
+  default; ``lr_decay_steps`` = τ > 0 decays them as β_t = lr (1 + t/τ)^-p with p = 0.6 / 0.8 / 1.0
+  (critic / actor / dual), which satisfies Assumption 5 (Σβ = ∞, Σβ² < ∞, β_θ = o(β_ω), β_λ = o(β_θ)).
+  On the toy game the decay did not help within 10^4 steps (it lengthens the oscillation below), so it is
+  off. Adam moments are local and never mixed by consensus.
+* what to expect: the toy Lagrangian is linear in the action probabilities, so with α = 0.01 the
+  best response flips between "first-half agents choose 1" and "choose 0" within |λ − 1| ≈ 4α; the
+  primal-dual iterates then keep oscillating around the constraint (cost swinging roughly ±0.5 about b for
+  N = 10) while λ ≈ 1 and the time-averaged cost and reward settle at b (the dual step integrates
+  Q^c − b). Larger actor steps (≥ 0.03) make the early λ overshoot saturate the softmax ("all 0") and can
+  stall learning: the score ∇ log π vanishes there (Assumption 1's π ≥ κ is not enforced).
 * cost_threshold b is the b of (2) and (8): a bound on E_ρ[V^c] = E[Q^c(s̃, ã)], the discounted cumulative
   cost; for a one-step game it is the bound on the expected per-episode cost (the toy game's b = 4).
 

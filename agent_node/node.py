@@ -287,6 +287,9 @@ class AgentNode:
             raise ProtocolError(Reject.FIELD, f"parameter groups {sorted(params.tensors)}")
         for name, arr in params.tensors.items():
             check_shape(arr, self.shapes["vectors"][name], name)
+            norm = float(np.linalg.norm(arr))
+            if norm > self.cfg.max_param_norm:
+                raise ProtocolError(Reject.NORM, f"{name} has norm {norm:.3g} > {self.cfg.max_param_norm:g}")
         return params.tensors
 
     def _fetch(self, j: int, round_k: int, deadline: Deadline) -> None:
@@ -380,7 +383,7 @@ class AgentNode:
         missing = sorted(set(nbrs) - set(received))
         if missing:
             self.rejects.add(ProtocolError(Reject.TIMEOUT, f"round {round_k}: no link with {missing}"))
-        mixed, report.self_weight = mix(own, received, weights, self_w)
+        mixed, report.self_weight = mix(own, received, weights, self_w, clip=self.cfg.robust_clip)
         self.learner.load_consensus_vectors(mixed)
         self.counters["params_received"] += len(received)
         self.counters["params_failed"] += len(missing)

@@ -126,3 +126,16 @@ def test_sketch_disagreement_estimate_within_factor_two():
     est = disagreement(np.stack([sk(x) for x in xs]))
     assert exact > 0
     assert 0.5 * exact <= est <= 2.0 * exact
+
+
+def test_self_centred_clipping_bounds_an_outliers_pull():
+    own = {"x": np.array([0.0, 0.0], np.float32)}
+    received = {1: {"x": np.array([3.0, 4.0], np.float32)},      # ‖diff‖ = 5 -> clipped to 1: (0.6, 0.8)
+                2: {"x": np.array([0.1, 0.0], np.float32)}}      # small difference kept as it is
+    mixed, w_self = mix(own, received, {1: 0.25, 2: 0.25}, 0.5, clip=1.0)
+    # x_i + 0.25 (0.6, 0.8) + 0.25 (0.1, 0) = (0.175, 0.2)
+    np.testing.assert_allclose(mixed["x"], [0.175, 0.2], rtol=1e-6)
+    assert w_self == 0.5
+    plain, _ = mix(own, received, {1: 0.25, 2: 0.25}, 0.5, clip=100.0)   # no difference reaches the bound
+    # = plain average: 0.25 (3, 4) + 0.25 (0.1, 0) = (0.775, 1.0)
+    np.testing.assert_allclose(plain["x"], [0.775, 1.0], rtol=1e-6)
