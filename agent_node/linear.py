@@ -94,7 +94,8 @@ class LinearConfig:
     mc_samples: int = field(default=32, metadata={"help": "Monte Carlo joint actions ã per dual step (8)"})
     rho_buffer: int = field(default=64, metadata={"help": "episode-start joint observations kept as samples of ρ"})
     safe: bool = field(default=True, metadata={"help": "cost critic and λ (off: the unconstrained baseline)"})
-    lambda_optimizer: str = field(default="sgd", metadata={"help": "dual step: 'sgd' ((8) literally) or 'adam'"})
+    lambda_optimizer: str = field(default="sgd", metadata={"help": "dual step: 'sgd' ((8) literally) or 'adam'",
+                                                            "choices": ("sgd", "adam")})
     lr_decay_steps: float = field(default=0.0, metadata={
         "help": "τ: if > 0, step sizes are lr (1 + t/τ)^-p (Assumption 5), p per timescale below; 0: constant"})
     decay_power_critic: float = field(default=0.6, metadata={"help": "p of the critic step size β_ω"})
