@@ -13,7 +13,6 @@ import torch
 from torch.nn.utils import parameters_to_vector, vector_to_parameters
 
 from agent_node.config import LearnerConfig, discounted_threshold
-from agent_node.consensus import Sketch
 from agent_node.losses import actor_loss, critic_loss, critic_targets, dual_loss, temperature_loss
 from agent_node.networks import GaussianActor, MLPCritic
 
@@ -61,7 +60,6 @@ class Learner:
             self.qc = self.qc_target = self.critic_c_opt = self.log_lambda = self.lambda_opt = None
         self.threshold = discounted_threshold(cfg.cost_threshold, cfg.gamma, episode_length)
         self.updates = 0
-        self._sketch: Sketch | None = None
 
     @property
     def alpha(self) -> float:
@@ -180,9 +178,6 @@ class Learner:
                 out["lambda"] = np.array([self.lam], np.float32)
         return out
 
-    def consensus_shapes(self) -> dict[str, tuple[int, ...]]:
-        return {name: v.shape for name, v in self.consensus_vectors().items()}
-
     def load_consensus_vectors(self, vectors: dict[str, np.ndarray]) -> None:
         with torch.no_grad():
             for name, ps in self._groups().items():
@@ -193,12 +188,6 @@ class Learner:
     def model_counts(self) -> dict[str, int]:
         """What this process holds, in Table 1's terms (a double-Q reward critic counts as one critic)."""
         return {"reward_critics": 1, "cost_critics": int(self.cfg.safe), "actors": 1}
-
-    def digest(self) -> np.ndarray:
-        flat = np.concatenate([v for _, v in sorted(self.consensus_vectors().items())])
-        if self._sketch is None:
-            self._sketch = Sketch(len(flat), self.cfg.digest_size)
-        return self._sketch(flat)
 
     # --- checkpoints --------------------------------------------------------------------------------------
     def state_dict(self) -> dict:

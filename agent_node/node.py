@@ -24,7 +24,7 @@ import zenoh
 
 from agent_node.algorithms import algo
 from agent_node.config import LearnerConfig
-from agent_node.consensus import mix
+from agent_node.consensus import Sketch, mix
 from agent_node.learner import Learner
 from agent_node.replay import EpisodeReplay
 from swarm_proto import keys
@@ -87,6 +87,7 @@ class AgentNode:
         self.shapes: dict[str, tuple] = {}
         self.last_stats: dict[str, float] = {}
         self.resumed_from = -1
+        self._sketch: Sketch | None = None
 
     # --- message pump --------------------------------------------------------------------------------------
     def pump(self, timeout_s: float) -> bool:
@@ -210,7 +211,7 @@ class AgentNode:
 
     def send_ready(self, episode: int, timeout_s: float) -> Ack:
         """Report ready for ``episode`` for every agent this process acts for (one get each)."""
-        digest = self.learner.digest() if self.learner else np.zeros(1, np.float32)
+        digest = self.digest()
         ack = None
         for j in self.acting_for:
             payload = encode(Ready(episode=episode, stats=self.last_stats, digest=digest), self.rid, j)
@@ -219,6 +220,20 @@ class AgentNode:
             if ack is None:
                 raise Stopped(f"env server did not acknowledge ready({episode}) within {timeout_s} s")
         return ack
+
+    def digest(self) -> np.ndarray:
+        """A fixed linear sketch of the consensus vectors (the same for every agent): the monitor's view."""
+        if self.learner is None:
+            return np.zeros(1, np.float32)
+        flat = np.concatenate([v.astype(np.float64) for _, v in sorted(self.learner.consensus_vectors().items())])
+        if self._sketch is None:
+            self._sketch = Sketch(len(flat), self.cfg.digest_size)
+        return self._sketch(flat)
+
+    def model_counts(self) -> dict[str, int]:
+        """What this process holds, in Table 1's terms (a double-Q reward critic counts as one critic)."""
+        counts = getattr(self.learner, "model_counts", None)
+        return counts() if counts else {"reward_critics": 1, "cost_critics": int(self.spec.safe), "actors": 1}
 
     # --- the parameter queryable ------------------------------------------------------------------------
     def _on_param_query(self, query: zenoh.Query) -> None:
@@ -550,12 +565,12 @@ class AgentNode:
                                           shared_actor=self.spec.shared_actor)
         if not self.spec.linear:
             self.replay = EpisodeReplay(self.cfg.buffer_size, self.run.episode_length, n, ack.obs_dim, ack.act_dim)
-        self.shapes["vectors"] = self.learner.consensus_shapes()
+        self.shapes["vectors"] = {k: v.shape for k, v in self.learner.consensus_vectors().items()}
         self.load_checkpoint()
         models = self.out / "models"
         models.mkdir(exist_ok=True)
         (models / f"{self.name}.json").write_text(json.dumps({
-            "algo": self.spec.name, "acting_for": self.acting_for, **self.learner.model_counts(),
+            "algo": self.spec.name, "acting_for": self.acting_for, **self.model_counts(),
             "consensus_parameters": {k: int(np.prod(v)) for k, v in self.shapes["vectors"].items()}}, indent=2))
         self.act(np.zeros((n, ack.obs_dim), np.float32))  # warm up before the clock starts
         log.info("%s up (pid %d): %s, obs %d, act %d, %d consensus parameters", self.name, os.getpid(), self.spec.name,
