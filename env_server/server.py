@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib
 import json
 import logging
 import os
@@ -74,9 +75,13 @@ def parse_task_kwargs(text: str) -> dict:
 
 
 def make_task(run: RunConfig, env_cfg: EnvConfig):
+    """A built-in task by name, or any ParallelEnv from ``package.module:factory``."""
+    kwargs = dict(n_agents=run.n_agents, max_cycles=run.episode_length, **parse_task_kwargs(env_cfg.task_kwargs))
+    if ":" in run.task:
+        module, _, factory = run.task.partition(":")
+        return getattr(importlib.import_module(module), factory)(**kwargs)
     from swarm_tasks import make_env
-    return make_env(run.task, n_agents=run.n_agents, max_cycles=run.episode_length,
-                    **parse_task_kwargs(env_cfg.task_kwargs))
+    return make_env(run.task, **kwargs)
 
 
 class EnvServer:

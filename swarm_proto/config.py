@@ -11,6 +11,7 @@ import argparse
 import dataclasses
 import json
 import os
+import re
 import types
 import typing
 from pathlib import Path
@@ -124,6 +125,9 @@ def read_section(path: Path, section: str, cls: type[T]) -> T:
     return build(cls, data[section], where=f"{path}:{section}")
 
 
+BUILTIN_TASKS = ("aggregation", "swapping", "formation", "formation3d", "toy")
+
+
 @dataclasses.dataclass
 class RunConfig:
     """What every process of one run agrees on."""
@@ -131,7 +135,9 @@ class RunConfig:
     run_id: str = dataclasses.field(default="run", metadata={
         "help": "run id, part of every key (1-64 of [A-Za-z0-9_-.]); the launcher picks a fresh one"})
     task: str = dataclasses.field(default="formation", metadata={
-        "help": "task the env server serves", "choices": ("aggregation", "swapping", "formation", "formation3d", "toy")})
+        "help": "task the env server serves: aggregation, swapping, formation, formation3d, toy, or "
+                "'package.module:factory' for any ParallelEnv keeping the cost/state contract "
+                "(called as factory(n_agents=N, max_cycles=L, **task_kwargs))"})
     n_agents: int = dataclasses.field(default=3, metadata={"help": "number of agents N", "aliases": ("--agents",)})
     episodes: int = dataclasses.field(default=300, metadata={"help": "training episodes M (Table 2: 20000)"})
     episode_length: int = dataclasses.field(default=25, metadata={"help": "episode length L (Table 2: 25)"})
@@ -143,5 +149,8 @@ class RunConfig:
     def validate(self) -> None:
         from swarm_proto.keys import check_run_id
         check_run_id(self.run_id)
+        if self.task not in BUILTIN_TASKS and not re.fullmatch(r"[\w.]+:\w+", self.task):
+            raise ValueError(f"unknown task {self.task!r}: use one of {', '.join(BUILTIN_TASKS)} "
+                             f"or 'package.module:factory'")
         if self.n_agents < 1 or self.episodes < 1 or self.episode_length < 1:
             raise ValueError("n_agents, episodes and episode_length must be >= 1")

@@ -194,3 +194,21 @@ def test_net_config_rejects_round_timeout_not_below_lease():
         NetConfig(action_timeout_s=0.0).validate()
     with pytest.raises(ValueError):
         build(NetConfig, {"round_timeout_s": 5.0})
+
+
+def test_task_is_a_builtin_name_or_a_factory_path():
+    from swarm_proto.config import BUILTIN_TASKS, RunConfig
+    from swarm_tasks import TASK_NAMES
+    assert set(BUILTIN_TASKS) == set(TASK_NAMES)
+    assert build(RunConfig, {"task": "mypkg.envs:make_arena"}).task == "mypkg.envs:make_arena"
+    with pytest.raises(ValueError, match="unknown task 'hover'"):
+        build(RunConfig, {"task": "hover"})
+
+
+def test_env_server_builds_a_task_from_a_factory_path():
+    from env_server.server import EnvConfig, make_task
+    from swarm_proto.config import RunConfig
+    env = make_task(RunConfig(task="swarm_tasks.formation:FormationEnv", n_agents=4, episode_length=7),
+                    EnvConfig(task_kwargs="dim=3"))
+    assert len(env.possible_agents) == 4 and env.max_cycles == 7
+    assert env.action_space("agent_0").shape == (3,)
