@@ -30,8 +30,7 @@ from agent_node.replay import EpisodeReplay
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import (Ack, Action, Control, Neighbours, Params, ProtocolError, Ready, Reject,
-                                  RejectCounter, Reward, Step, Verdict, check_index, check_shape, decode,
-                                  decode_any_sender, encode)
+                                  RejectCounter, Reward, Step, Verdict, check_index, check_shape, decode, encode)
 from swarm_proto.session import BLOCK, Deadline, Inbox, NetConfig, open_session
 
 log = logging.getLogger("agent")
@@ -112,7 +111,9 @@ class AgentNode:
                 j = keys.parse_alive_agent(self.rid, key)
             except ValueError:
                 return True
-            if obj.kind == zenoh.SampleKind.PUT:
+            if j >= self.run.n_agents:
+                self.rejects.add(ProtocolError(Reject.SENDER, f"liveliness of agent {j} >= N"), key)
+            elif obj.kind == zenoh.SampleKind.PUT:
                 self.alive_agents.add(j)
             else:
                 self.alive_agents.discard(j)
@@ -140,9 +141,12 @@ class AgentNode:
                     raise ProtocolError(Reject.DUPLICATE, f"reward {msg.episode}/{msg.t} of agent {agent}")
                 self.rewards[(msg.episode, msg.t, agent)] = msg
             elif tag == "verdict":
-                msg, sender = decode_any_sender(payload, Verdict, self.rid)
-                if type(sender) is not int or not 0 <= sender < self.run.n_agents:
-                    raise ProtocolError(Reject.SENDER, f"verdict from {sender!r}")
+                try:
+                    _, sender = keys.parse_pair_key(self.rid, key, "verdict")
+                except ValueError as err:
+                    raise ProtocolError(Reject.SENDER, str(err)) from None
+                check_index(sender, self.run.n_agents, "verdict sender")
+                msg = decode(payload, Verdict, self.rid, sender)
                 if msg.round < self.serving_round:
                     raise ProtocolError(Reject.STALE, f"verdict of round {msg.round} < {self.serving_round}")
                 if (msg.round, sender) in self.verdicts:
@@ -215,7 +219,7 @@ class AgentNode:
         ack = None
         for j in self.acting_for:
             payload = encode(Ready(episode=episode, stats=self.last_stats, digest=digest), self.rid, j)
-            ack = self.ask(keys.env_ready(self.rid), ("ready", episode, j),
+            ack = self.ask(keys.env_ready(self.rid, j), ("ready", episode, j),
                            lambda b: decode(b, Ack, self.rid, "env"), timeout_s, payload=payload, per_try_s=2.0)
             if ack is None:
                 raise Stopped(f"env server did not acknowledge ready({episode}) within {timeout_s} s")
@@ -238,8 +242,8 @@ class AgentNode:
     # --- the parameter queryable ------------------------------------------------------------------------
     def _on_param_query(self, query: zenoh.Query) -> None:
         try:
-            params = keys.parse_selector_params(str(query.parameters))
-            round_k, requester = int(params["round"]), int(params["from"])
+            _, requester = keys.parse_pair_key(self.rid, str(query.key_expr), "params")
+            round_k = int(keys.parse_selector_params(str(query.parameters))["round"])
             check_index(requester, self.run.n_agents, "requester")
         except (KeyError, ValueError, ProtocolError) as err:
             self.rejects.add(err if isinstance(err, ProtocolError) else ProtocolError(Reject.FIELD, str(err)),
@@ -265,7 +269,7 @@ class AgentNode:
             self.rejects.add(ProtocolError(Reject.NOT_NEIGHBOUR, f"agent {requester} in round {round_k}"))
             query.reply_err(b"not a neighbour this round")
         else:
-            query.reply(keys.agent_params(self.rid, self.agent), self.serving_payload, congestion_control=BLOCK)
+            query.reply(str(query.key_expr), self.serving_payload, congestion_control=BLOCK)
             self.counters["params_sent"] += 1
             self.sent_to.append(requester)
         query.drop()  # the query ends now, not when the object happens to be collected
@@ -312,7 +316,7 @@ class AgentNode:
                   timeout_s=max(deadline.left(), 0.01))
 
     def _send_verdict(self, j: int, round_k: int, got: bool) -> None:
-        self.session.put(keys.agent_verdict(self.rid, j), encode(Verdict(round=round_k, got=got), self.rid, self.agent),
+        self.session.put(keys.agent_verdict(self.rid, j, self.agent), encode(Verdict(round=round_k, got=got), self.rid, self.agent),
                          congestion_control=BLOCK)
 
     def _dropped_in_transport(self, j: int, round_k: int) -> bool:
@@ -360,7 +364,7 @@ class AgentNode:
                     try:
                         params = self._check_params(decode(reply.ok.payload.to_bytes(), Params, self.rid, j), round_k)
                     except ProtocolError as err:
-                        self.rejects.add(err, keys.agent_params(self.rid, j))
+                        self.rejects.add(err, keys.agent_params(self.rid, j, self.agent))
                         continue
                     pending.discard(j)
                     if self._dropped_in_transport(j, round_k):
@@ -529,9 +533,9 @@ class AgentNode:
         for j in self.acting_for:
             decls.append(self.session.declare_subscriber(keys.agent_reward(rid, j), self.inbox.callback("reward")))
         if self.spec.decentralized:
-            decls.append(self.session.declare_queryable(keys.agent_params(rid, self.agent),
+            decls.append(self.session.declare_queryable(keys.agent_params(rid, self.agent, "*"),
                                                         self.inbox.callback("pquery")))
-            decls.append(self.session.declare_subscriber(keys.agent_verdict(rid, self.agent),
+            decls.append(self.session.declare_subscriber(keys.agent_verdict(rid, self.agent, "*"),
                                                          self.inbox.callback("verdict")))
             decls.append(self.session.liveliness().declare_subscriber(keys.alive_agents(rid),
                                                                        self.inbox.callback("alive"), history=True))

@@ -29,7 +29,7 @@ from agent_node.consensus import disagreement
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Reward, Step,
-                                  check_shape, decode, decode_any_sender, encode)
+                                  check_shape, decode, encode)
 from swarm_proto.session import BLOCK, DROP, Deadline, Inbox, NetConfig, open_session
 
 log = logging.getLogger("env")
@@ -118,6 +118,9 @@ class EnvServer:
                 agent = keys.parse_alive_agent(self.rid, str(obj.key_expr))
             except ValueError:
                 return
+            if agent >= self.run.n_agents:   # a token for an agent this run does not have is never waited for
+                self.rejects.add(ProtocolError(Reject.SENDER, f"liveliness of agent {agent} >= N"), str(obj.key_expr))
+                return
             if obj.kind == SampleKind.PUT:
                 self.alive.add(agent)
             else:
@@ -147,13 +150,17 @@ class EnvServer:
                                       else np.clip(msg.action, -1.0, 1.0))
             elif tag == "ready":
                 query = obj
-                msg, sender = decode_any_sender(payload, Ready, self.rid)
-                if type(sender) is not int or not 0 <= sender < self.run.n_agents:
-                    raise ProtocolError(Reject.SENDER, f"ready from {sender!r}")
+                try:
+                    sender = keys.parse_ready_key(self.rid, key)
+                except ValueError as err:
+                    raise ProtocolError(Reject.SENDER, str(err)) from None
+                if sender >= self.run.n_agents:
+                    raise ProtocolError(Reject.SENDER, f"ready from agent {sender} >= N")
+                msg = decode(payload, Ready, self.rid, sender)
                 # late for an episode already under way (a restarted or resumed agent): ready for the next one
                 episode = max(msg.episode, self.next_episode)
                 self.ready.setdefault(episode, {})[sender] = msg
-                query.reply(keys.env_ready(self.rid), encode(self.ack(), self.rid, "env"), congestion_control=BLOCK)
+                query.reply(key, encode(self.ack(), self.rid, "env"), congestion_control=BLOCK)
         except ProtocolError as err:
             self.rejects.add(err, key)
             if tag == "ready":
@@ -272,7 +279,7 @@ class EnvServer:
         rid = self.rid
         try:
             decls.append(self.session.declare_subscriber(keys.all_agent_actions(rid), self.inbox.callback("action")))
-            decls.append(self.session.declare_queryable(keys.env_ready(rid), self.inbox.callback("ready")))
+            decls.append(self.session.declare_queryable(keys.env_ready(rid, "*"), self.inbox.callback("ready")))
             decls.append(self.session.declare_queryable(keys.env_spec(rid), self.inbox.callback("spec")))
             decls.append(self.session.liveliness().declare_subscriber(keys.alive_agents(rid), self.inbox.callback("alive"),
                                                                        history=True))

@@ -5,16 +5,19 @@ Grammar (``<run>`` is the run id, ``<i>``/``<j>`` agent indices, ``<k>`` a conse
     dpdac/<run>/env/step                      env server -> all   Step: global obs of step t, joint action a_{t-1}
     dpdac/<run>/env/control                   env server -> all   Control: "stop" at the end of the run
     dpdac/<run>/env/spec                      agent -> env        queryable; answered with Ack: the task's spec
-    dpdac/<run>/env/ready                     agent -> env        queryable; Ready(e) answered with Ack
+    dpdac/<run>/env/ready/<i>                 agent i -> env      queryable; Ready(e) answered with Ack
     dpdac/<run>/agent/<i>/reward              env server -> i     Reward: (r_i, c_i) of step t, agent i only
     dpdac/<run>/agent/<i>/action              agent i -> env      Action: a_i of step t
-    dpdac/<run>/agent/<i>/params              queryable of i      Params of round k, answered to round-k neighbours only
-                                              selector parameters: round=<k>;from=<j>
-    dpdac/<run>/agent/<i>/verdict             agent j -> i        Verdict: did j get i's round-k parameters
+    dpdac/<run>/agent/<i>/params/<j>          queryable of i      Params of round k for j, answered only if j is
+                                              a round-k neighbour; selector parameter round=<k>
+    dpdac/<run>/agent/<i>/verdict/<j>         agent j -> i        Verdict: did j get i's round-k parameters
     dpdac/<run>/topology/round/<k>/agent/<i>  queryable           Neighbours of i in round k and Metropolis weights (52)
     dpdac/<run>/alive/<role>[/<i>]            liveliness tokens   role in {env, topology, agent}
 
-No other module writes a key string; they call the functions below.
+The sender of every message that names one is the last chunk of its key (actions, ready reports, parameter
+queries, verdicts), so an access-control list can tie it to the sender's certificate, and receivers check that
+the key's index and the message's sender agree. No other module writes a key string; they call the functions
+below.
 """
 from __future__ import annotations
 
@@ -48,8 +51,9 @@ def env_spec(run_id: str) -> str:
     return f"{_base(run_id)}/env/spec"
 
 
-def env_ready(run_id: str) -> str:
-    return f"{_base(run_id)}/env/ready"
+def env_ready(run_id: str, agent: int | str) -> str:
+    """``agent`` "*" gives the queryable's key."""
+    return f"{_base(run_id)}/env/ready/{agent}"
 
 
 def agent_reward(run_id: str, agent: int) -> str:
@@ -64,16 +68,18 @@ def all_agent_actions(run_id: str) -> str:
     return f"{_base(run_id)}/agent/*/action"
 
 
-def agent_params(run_id: str, agent: int) -> str:
-    return f"{_base(run_id)}/agent/{agent}/params"
+def agent_params(run_id: str, owner: int | str, requester: int | str) -> str:
+    """``requester`` "*" gives the owner's queryable key."""
+    return f"{_base(run_id)}/agent/{owner}/params/{requester}"
 
 
-def agent_verdict(run_id: str, agent: int) -> str:
-    return f"{_base(run_id)}/agent/{agent}/verdict"
+def agent_verdict(run_id: str, to: int | str, sender: int | str) -> str:
+    """``sender`` "*" gives the receiver's subscription key."""
+    return f"{_base(run_id)}/agent/{to}/verdict/{sender}"
 
 
 def params_selector(run_id: str, owner: int, round_k: int, requester: int) -> str:
-    return f"{agent_params(run_id, owner)}?round={round_k};from={requester}"
+    return f"{agent_params(run_id, owner, requester)}?round={round_k}"
 
 
 def topology_round(run_id: str, round_k: int, agent: int) -> str:
@@ -117,6 +123,21 @@ def parse_topology_key(run_id: str, key: str) -> tuple[int, int]:
     if not m:
         raise ValueError(f"not a topology key: {key!r}")
     return int(m.group(1)), int(m.group(2))
+
+
+def parse_pair_key(run_id: str, key: str, leaf: str) -> tuple[int, int]:
+    """(i, j) of ``dpdac/<run>/agent/<i>/<leaf>/<j>`` (leaf: params or verdict)."""
+    m = re.fullmatch(re.escape(_base(run_id)) + rf"/agent/({_INDEX.pattern})/{leaf}/({_INDEX.pattern})", key)
+    if not m:
+        raise ValueError(f"not an agent {leaf} key: {key!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def parse_ready_key(run_id: str, key: str) -> int:
+    head = f"{_base(run_id)}/env/ready/"
+    if not key.startswith(head) or not _INDEX.fullmatch(key[len(head):]):
+        raise ValueError(f"not a ready key: {key!r}")
+    return int(key[len(head):])
 
 
 def parse_selector_params(text: str) -> dict[str, str]:

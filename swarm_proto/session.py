@@ -30,7 +30,7 @@ class NetConfig:
                             metadata={"help": "endpoint the env server listens on; others connect to it"})
     listen: tuple[str, ...] = field(default=(), metadata={
         "help": "extra endpoints this node listens on (default: the rendezvous for the env server, "
-                "tcp/127.0.0.1:0 for the others)"})
+                "<rendezvous protocol>/127.0.0.1:0 for the others)"})
     connect: tuple[str, ...] = field(default=(), metadata={
         "help": "extra endpoints to connect to (e.g. other agents on other hosts, for reconnection)"})
     lease_ms: int = field(default=4000, metadata={"help": "Zenoh link lease; a frozen peer is noticed after ~1 lease"})
@@ -92,7 +92,7 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: 
         ours["listen/endpoints"] = [net.rendezvous, *net.listen]
         ours["connect/endpoints"] = list(net.connect)
     else:
-        listen = list(net.listen) or ["tcp/127.0.0.1:0"]
+        listen = list(net.listen) or [f"{net.rendezvous.split('/')[0]}/127.0.0.1:0"]   # same protocol (tcp, tls)
         if agent is not None and net.agent_port_base:
             listen = [_with_port(e, net.agent_port_base + agent) for e in listen]
         ours["listen/endpoints"] = listen

@@ -102,8 +102,8 @@ def test_malformed_messages_are_counted_and_the_run_goes_on(tmp_path):
             session.put(action_key, encode(Action(10**6, 0, np.zeros(5, np.float32)), rid, 1))          # shape
             session.put(action_key, encode(Action(10**6, 0, np.zeros(2, np.float32)), rid, 2))          # sender
             session.put(action_key, encode(Action(0, 0, np.zeros(2, np.float32)), rid, 1))              # stale
-            session.get(keys.env_ready(rid), on_reply("ready"), payload=b"garbage", timeout=10.0)       # decode
-            session.get(f"{keys.agent_params(rid, 2)}?round=abc;from=1", on_reply("badq"), timeout=10.0)  # field
+            session.get(keys.env_ready(rid, 1), on_reply("ready"), payload=b"garbage", timeout=10.0)    # decode
+            session.get(f"{keys.agent_params(rid, 2, 1)}?round=abc", on_reply("badq"), timeout=10.0)    # field
             session.get(keys.params_selector(rid, 2, 0, 1), on_reply("old"), timeout=10.0)             # stale
             # ask agent 0 for future rounds' parameters in the name of a non-neighbour
             probes = 0

@@ -10,7 +10,8 @@ RUN = "r1"
 def test_fixed_keys():
     assert keys.env_step(RUN) == "dpdac/r1/env/step"
     assert keys.env_control(RUN) == "dpdac/r1/env/control"
-    assert keys.env_ready(RUN) == "dpdac/r1/env/ready"
+    assert keys.env_ready(RUN, 4) == "dpdac/r1/env/ready/4"
+    assert keys.env_ready(RUN, "*") == "dpdac/r1/env/ready/*"
     assert keys.env_spec(RUN) == "dpdac/r1/env/spec"
     assert keys.all_agent_actions(RUN) == "dpdac/r1/agent/*/action"
     assert keys.topology_all(RUN) == "dpdac/r1/topology/round/*/agent/*"
@@ -19,8 +20,7 @@ def test_fixed_keys():
     assert keys.alive(RUN, "topology") == "dpdac/r1/alive/topology"
 
 
-@pytest.mark.parametrize("leaf, builder", [("reward", keys.agent_reward), ("action", keys.agent_action),
-                                           ("params", keys.agent_params)])
+@pytest.mark.parametrize("leaf, builder", [("reward", keys.agent_reward), ("action", keys.agent_action)])
 def test_agent_keys_round_trip(leaf, builder):
     for agent in (0, 7, 123):
         key = builder(RUN, agent)
@@ -68,11 +68,24 @@ def test_run_id_with_regex_metacharacters_is_escaped_in_topology_parser():
 
 
 def test_params_selector_round_trip():
+    # the requester is the key's last chunk, so an ACL can tie it to the requester's certificate
     sel = keys.params_selector(RUN, owner=2, round_k=5, requester=1)
-    assert sel == "dpdac/r1/agent/2/params?round=5;from=1"
+    assert sel == "dpdac/r1/agent/2/params/1?round=5"
     key, _, params = sel.partition("?")
-    assert keys.parse_agent_key(RUN, key, "params") == 2
-    assert keys.parse_selector_params(params) == {"round": "5", "from": "1"}
+    assert keys.parse_pair_key(RUN, key, "params") == (2, 1)
+    assert keys.parse_selector_params(params) == {"round": "5"}
+    assert keys.agent_params(RUN, 2, "*") == "dpdac/r1/agent/2/params/*"
+
+
+def test_verdict_and_ready_keys_carry_their_sender():
+    assert keys.agent_verdict(RUN, 0, 3) == "dpdac/r1/agent/0/verdict/3"
+    assert keys.parse_pair_key(RUN, keys.agent_verdict(RUN, 0, 3), "verdict") == (0, 3)
+    assert keys.parse_ready_key(RUN, keys.env_ready(RUN, 12)) == 12
+    for bad in ("dpdac/r1/agent/0/verdict", "dpdac/r1/agent/0/verdict/x", "dpdac/r1/agent/0/params/01"):
+        with pytest.raises(ValueError):
+            keys.parse_pair_key(RUN, bad, bad.split("/")[4])
+    with pytest.raises(ValueError):
+        keys.parse_ready_key(RUN, "dpdac/r1/env/ready")
 
 
 def test_parse_selector_params_forms():

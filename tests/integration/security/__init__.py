@@ -1,0 +1,1 @@
+"""Helpers of tests/integration/test_security.py (hostile Zenoh peers)."""
