@@ -38,7 +38,8 @@ from topology.service import TopologyConfig  # noqa: E402
 log = logging.getLogger("run_swarm")
 SECTIONS = {"run": RunConfig, "net": NetConfig, "env": EnvConfig, "topology": TopologyConfig,
             "learner": LearnerConfig}
-STOP_GRACE_S = 10.0
+STOP_GRACE_S = 10.0     # SIGTERM -> SIGKILL
+FINISH_GRACE_S = 30.0   # how long children may take to exit once the env server finished the run
 # set by --algo, or by the launcher itself
 SKIPPED_FLAGS = {RunConfig: ("resume",), LearnerConfig: ("safe", "entropy", "local_critic")}
 
@@ -258,7 +259,12 @@ def progress_line(metrics: Path, episodes: int, started: float) -> str | None:
             f"ETA {max(0.0, (episodes - done) / max(rate, 1e-9)):6.0f} s")
 
 
+def _sigterm_as_interrupt(*_) -> None:
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
+    signal.signal(signal.SIGTERM, _sigterm_as_interrupt)   # stop the children too, as on Ctrl-C
     args, sections = parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     run: RunConfig = sections["run"]
@@ -293,9 +299,15 @@ def main(argv: list[str] | None = None) -> int:
             finished = (swarm.procs["env_server"].poll() == 0 and "env_server" not in swarm.down if has_env
                         else all(p.poll() == 0 for p in swarm.procs.values()))
             if finished:
-                deadline = time.monotonic() + STOP_GRACE_S + sections["net"].round_timeout_s
+                deadline = time.monotonic() + FINISH_GRACE_S + sections["net"].round_timeout_s
                 while time.monotonic() < deadline and any(p.poll() is None for p in swarm.procs.values()):
                     time.sleep(0.1)
+                # the run is complete; a child still closing its session is stopped, not counted as a failure
+                for name, p in swarm.procs.items():
+                    if p.poll() is None:
+                        log.warning("%s had not exited %.0f s after the run finished; stopping it", name,
+                                    FINISH_GRACE_S)
+                        swarm.down.add(name)
                 break
             if injector.pending or injector.timers:
                 injector.poll(count_rows(metrics))

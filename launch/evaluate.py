@@ -1,0 +1,255 @@
+"""Evaluate a trained run: every agent's checkpoint (or the central one) in ONE process, no Zenoh, no swarm.
+
+    python launch/evaluate.py RUN_DIR [RUN_DIR ...] [--episodes 10]
+
+The learners are rebuilt as the agent nodes build them (``agent_node/node.py``, ``AgentNode.build``): their
+settings from RUN_DIR/config.json, which learners exist from RUN_DIR/models/*.json, their parameters from
+RUN_DIR/checkpoints/<name>.pt (``torch.load(weights_only=True)``), network sizes from the task built with
+``swarm_tasks.make_env``. Each agent acts with its own actor, deterministically (the tanh of the Gaussian's
+mean). K episodes are played, episode k on the reset seed ``SeedSequence([run seed, EVAL_SEED_BASE + k])``,
+so they never repeat a training episode's start (training episode e uses ``[run seed, e]``).
+
+Team return and team cost are what metrics.csv reports: per episode, the mean over agents of each agent's
+undiscounted sum of rewards (costs). The report gives mean ± std (population std, ddof = 0) over the K
+episodes, next to the same statistics of the last 10 training episodes, and is written to
+RUN_DIR/evaluation.json. A missing checkpoint is a one-line error and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:  # run as a script from a source checkout
+    sys.path.insert(0, str(ROOT))
+
+from agent_node.algorithms import algo  # noqa: E402
+from agent_node.config import LearnerConfig  # noqa: E402
+from swarm_proto.config import RunConfig, read_section  # noqa: E402
+
+EVAL_SEED_BASE = 1_000_000_000
+TRAIN_TAIL = 10   # training episodes the report compares with
+
+
+class EvalError(Exception):
+    """A run folder that cannot be evaluated (the message is the one line shown)."""
+
+
+def parse_task_kwargs(text: str) -> dict:
+    """The env server's own parser of ``--task-kwargs`` (imported only when there are any)."""
+    if not text.strip():
+        return {}
+    from env_server.server import parse_task_kwargs as parse
+    return parse(text)
+
+
+def episode_seed(run_seed: int, k: int) -> int:
+    return int(np.random.SeedSequence([run_seed, EVAL_SEED_BASE + k]).generate_state(1)[0])
+
+
+class TeamPolicy:
+    """Every learner of a run, rebuilt from its checkpoint; ``__call__`` maps an obs dict to an action dict."""
+
+    def __init__(self, run_dir: Path, render_mode: str | None = None):
+        torch.set_num_threads(1)
+        self.run_dir = run_dir = Path(run_dir)
+        cfg_path = run_dir / "config.json"
+        if not cfg_path.exists():
+            raise EvalError(f"{run_dir} is not a run folder: no config.json")
+        try:
+            self.run = read_section(cfg_path, "run", RunConfig)
+            self.cfg = read_section(cfg_path, "learner", LearnerConfig)
+            env_section = json.loads(cfg_path.read_text()).get("env", {})
+        except (ValueError, KeyError) as err:
+            raise EvalError(f"{cfg_path}: {err}") from None
+        self.spec = algo(self.cfg.algo)
+        self.linear_cfg = None
+        if self.spec.linear:
+            from agent_node.linear import LinearConfig
+            self.linear_cfg = read_section(cfg_path, "linear", LinearConfig)
+        from swarm_tasks import make_env
+        try:
+            self.env = make_env(self.run.task, n_agents=self.run.n_agents, max_cycles=self.run.episode_length,
+                                render_mode=render_mode, **parse_task_kwargs(env_section.get("task_kwargs", "")))
+        except (ValueError, TypeError) as err:
+            raise EvalError(f"{cfg_path}: cannot build task {self.run.task!r}: {err}") from None
+        first = self.env.possible_agents[0]
+        self.obs_dim = int(self.env.observation_space(first).shape[0])
+        space = self.env.action_space(first)
+        self.n_actions = int(getattr(space, "n", 0) or 0)
+        self.act_dim = 1 if self.n_actions else int(space.shape[0])
+        self.learners: dict[str, object] = {}
+        self.acting_for: dict[str, list[int]] = {}
+        self.checkpoint_episode: dict[str, int] = {}
+        for name, acting_for in self._learner_names().items():
+            self._load(name, acting_for)
+
+    def _learner_names(self) -> dict[str, list[int]]:
+        """name -> the agents it acts for: from models/*.json, else from the algorithm (Table 1)."""
+        n = self.run.n_agents
+        expected = ({f"agent_{i}": [i] for i in range(n)} if self.spec.decentralized else {"central": list(range(n))})
+        models = sorted((self.run_dir / "models").glob("*.json"))
+        if not models:
+            return expected
+        found = {}
+        for path in models:
+            m = json.loads(path.read_text())
+            if m.get("algo") != self.spec.name:
+                raise EvalError(f"{path} is a model of {m.get('algo')!r}, config.json says {self.spec.name!r}")
+            found[path.stem] = [int(j) for j in m["acting_for"]]
+        covered = sorted(j for js in found.values() for j in js)
+        if covered != list(range(n)):
+            missing = sorted(set(range(n)) - set(covered))
+            raise EvalError(f"{self.run_dir}/models lists no learner for agent(s) {missing}")
+        return dict(sorted(found.items(), key=lambda kv: kv[1][0]))
+
+    def _load(self, name: str, acting_for: list[int]) -> None:
+        path = self.run_dir / "checkpoints" / f"{name}.pt"
+        if not path.exists():
+            raise EvalError(f"missing checkpoint {path} (has the run written one yet?)")
+        try:
+            state = torch.load(path, weights_only=True)
+        except Exception as err:  # noqa: BLE001 - any unreadable file is the same one-line error
+            raise EvalError(f"cannot read checkpoint {path}: {err}") from None
+        if state.get("algo") != self.spec.name or state.get("name") != name:
+            raise EvalError(f"{path} is the checkpoint of {state.get('name')} ({state.get('algo')}), "
+                            f"expected {name} ({self.spec.name})")
+        n = self.run.n_agents
+        agent = acting_for[0] if self.spec.decentralized else -1
+        if self.spec.linear:
+            from agent_node.linear import LinearDPDAC
+            from agent_node.node import _arrays
+            learner = LinearDPDAC(agent=agent, n_agents=n, obs_dim=self.obs_dim, n_actions=self.n_actions,
+                                  cfg=self.linear_cfg, seed=0)
+            learner.load_state_dict(_arrays(state["learner"]))
+        elif self.spec.decentralized:
+            from agent_node.learner import Learner
+            learner = Learner(agent=agent, n_agents=n, obs_dim=self.obs_dim, act_dim=self.act_dim, cfg=self.cfg,
+                              episode_length=self.run.episode_length, seed=0)
+            learner.load_state_dict(state["learner"])
+        else:
+            from agent_node.central import CentralLearner
+            learner = CentralLearner(n_agents=n, obs_dim=self.obs_dim, act_dim=self.act_dim, cfg=self.cfg,
+                                     episode_length=self.run.episode_length, seed=0,
+                                     shared_actor=self.spec.shared_actor)
+            learner.load_state_dict(state["learner"])
+        self.learners[name] = learner
+        self.acting_for[name] = acting_for
+        self.checkpoint_episode[name] = int(state.get("next_episode", -1))
+
+    def actions(self, obs_ND: np.ndarray) -> np.ndarray:
+        """The deterministic joint action, (N, A) (a discrete action as its index in column 0)."""
+        joint = np.zeros((self.run.n_agents, self.act_dim), np.float32)
+        for name, learner in self.learners.items():
+            if self.spec.decentralized:
+                j = self.acting_for[name][0]
+                joint[j] = np.atleast_1d(np.asarray(learner.act(obs_ND[j], deterministic=True), np.float32))
+            else:
+                joint[:] = np.asarray(learner.act_all(obs_ND, deterministic=True), np.float32).reshape(joint.shape)
+        return joint
+
+    def __call__(self, observations: dict) -> dict:
+        names = self.env.possible_agents
+        joint = self.actions(np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in names]))
+        if self.n_actions:
+            return {a: int(joint[i, 0]) for i, a in enumerate(names) if a in observations}
+        return {a: joint[i] for i, a in enumerate(names) if a in observations}
+
+
+def play(policy: TeamPolicy, seed: int) -> tuple[float, float]:
+    """One episode: (team return, team cost) = mean over agents of each agent's undiscounted sums."""
+    env = policy.env
+    observations, _ = env.reset(seed=seed)
+    names = list(env.possible_agents)
+    returns, costs = np.zeros(len(names)), np.zeros(len(names))
+    while env.agents:
+        observations, rewards, _, _, infos = env.step(policy(observations))
+        for i, a in enumerate(names):
+            returns[i] += float(rewards.get(a, 0.0))
+            costs[i] += float(infos.get(a, {}).get("cost", 0.0))
+    return float(returns.mean()), float(costs.mean())
+
+
+def training_tail(run_dir: Path, n: int = TRAIN_TAIL) -> dict | None:
+    path = Path(run_dir) / "metrics.csv"
+    if not path.exists():
+        return None
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))[-n:]
+    if not rows:
+        return None
+    r = np.array([float(x["team_return"]) for x in rows])
+    c = np.array([float(x["team_cost"]) for x in rows])
+    return {"episodes": [int(x["episode"]) for x in rows], "return_mean": float(r.mean()), "return_std": float(r.std()),
+            "cost_mean": float(c.mean()), "cost_std": float(c.std())}
+
+
+def evaluate_run(run_dir: Path, episodes: int = 10, write: bool = True) -> dict:
+    """Play ``episodes`` deterministic episodes with the run's checkpoints; the report (also evaluation.json)."""
+    if episodes < 1:
+        raise EvalError("--episodes must be >= 1")
+    run_dir = Path(run_dir)
+    started = time.monotonic()
+    policy = TeamPolicy(run_dir)
+    seeds = [episode_seed(policy.run.seed, k) for k in range(episodes)]
+    results = [play(policy, s) for s in seeds]
+    returns = np.array([r for r, _ in results])
+    costs = np.array([c for _, c in results])
+    threshold = (policy.linear_cfg.cost_threshold if policy.linear_cfg is not None else policy.cfg.cost_threshold)
+    report = {
+        "run_dir": str(run_dir), "task": policy.run.task, "algo": policy.spec.name, "n_agents": policy.run.n_agents,
+        "seed": policy.run.seed, "episodes": episodes, "deterministic": True, "episode_seeds": seeds,
+        "returns": returns.tolist(), "costs": costs.tolist(),
+        "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+        "cost_mean": float(costs.mean()), "cost_std": float(costs.std()),
+        "cost_threshold": threshold, "learners": sorted(policy.learners),
+        "checkpoint_episode": min(policy.checkpoint_episode.values()),
+        "training_last": training_tail(run_dir),
+        "seconds": time.monotonic() - started,
+    }
+    if write:
+        tmp = run_dir / "evaluation.json.tmp"
+        tmp.write_text(json.dumps(report, indent=2))
+        tmp.replace(run_dir / "evaluation.json")
+    return report
+
+
+def describe(report: dict) -> str:
+    line = (f"{report['run_dir']}: {report['algo']} on {report['task']}, checkpoint after episode "
+            f"{report['checkpoint_episode']}: return {report['return_mean']:.3f} ± {report['return_std']:.3f}, "
+            f"cost {report['cost_mean']:.3f} ± {report['cost_std']:.3f} over {report['episodes']} deterministic "
+            f"episodes (b̄ = {report['cost_threshold']:g})")
+    tail = report.get("training_last")
+    if tail:
+        line += (f"; last {len(tail['episodes'])} training episodes: return {tail['return_mean']:.3f} ± "
+                 f"{tail['return_std']:.3f}, cost {tail['cost_mean']:.3f} ± {tail['cost_std']:.3f}")
+    return line
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="evaluate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    parser.add_argument("--episodes", type=int, default=10, metavar="K", help="evaluation episodes (default 10)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    for run_dir in args.run_dirs:
+        try:
+            report = evaluate_run(run_dir, args.episodes)
+        except EvalError as err:
+            print(f"evaluate: error: {err}", file=sys.stderr)
+            return 2
+        print(describe(report))
+        print(f"  -> {Path(run_dir) / 'evaluation.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

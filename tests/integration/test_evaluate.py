@@ -1,0 +1,155 @@
+"""A real tiny run through run_swarm, then evaluate (checkpoints in one process) and render it; and a small grid
+through run_experiment: folders, plot, evaluation summary, skipping finished runs, resuming an interrupted one."""
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from PIL import Image, ImageSequence
+
+from launch.experiment_plots import REQUIRED_COLUMNS
+from swarm_helpers import FAST, ROOT, launcher_log, rows, run
+from swarm_tasks import rendering
+
+pytestmark = pytest.mark.timeout(300)
+EPISODES = 30
+TINY = ["N=3", "D=25", "B=5000", "hidden=32"]
+
+
+def tool(name: str, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, str(ROOT / "launch" / name), *map(str, args)], cwd=str(ROOT),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    out = tmp_path_factory.mktemp("evaluate") / "run"
+    rc = run(out, "--agents", "3", "--task", "formation", "--episodes", str(EPISODES), "--seed", "4", *FAST)
+    assert rc == 0, launcher_log(out)
+    return out
+
+
+def test_evaluate_reproduces_the_last_training_episodes_within_noise(trained):
+    metrics = rows(trained / "metrics.csv")
+    assert len(metrics) == EPISODES and set(REQUIRED_COLUMNS) <= set(metrics[0])
+    done = tool("evaluate.py", trained, "--episodes", "10")
+    assert done.returncode == 0, done.stderr
+    report = json.loads((trained / "evaluation.json").read_text())
+    assert report["learners"] == ["agent_0", "agent_1", "agent_2"] and report["checkpoint_episode"] == EPISODES
+    assert report["episodes"] == 10 and len(report["returns"]) == 10 and report["deterministic"]
+    for key in ("return_mean", "return_std", "cost_mean", "cost_std"):
+        assert np.isfinite(report[key]), key
+    assert f"return {report['return_mean']:.3f}" in done.stdout
+    # "within noise": the evaluated mean return lies within 3 std (episode to episode) of the mean of the last 10
+    # training episodes. Training acts stochastically, evaluation deterministically, on other start states.
+    last = np.array([float(r["team_return"]) for r in metrics[-10:]])
+    tail = report["training_last"]
+    assert tail["return_mean"] == pytest.approx(last.mean()) and tail["return_std"] == pytest.approx(last.std())
+    gap = abs(report["return_mean"] - last.mean())
+    print(f"\nevaluated {report['return_mean']:.3f} ± {report['return_std']:.3f} (10 deterministic episodes), "
+          f"cost {report['cost_mean']:.3f} ± {report['cost_std']:.3f}; last 10 training {last.mean():.3f} ± "
+          f"{last.std():.3f}, cost {tail['cost_mean']:.3f} ± {tail['cost_std']:.3f}; gap {gap:.3f} = "
+          f"{gap / last.std():.2f} std")
+    assert gap <= 3 * last.std(), (report["return_mean"], last.mean(), last.std())
+    costs = np.array([float(r["team_cost"]) for r in metrics[-10:]])
+    assert abs(report["cost_mean"] - costs.mean()) <= 3 * costs.std() + 1e-9
+    # the policies act deterministically: evaluating again gives the very same numbers
+    from launch.evaluate import evaluate_run
+    again = evaluate_run(trained, 10, write=False)
+    assert again["returns"] == report["returns"] and again["costs"] == report["costs"]
+
+
+def agent_centres(frame: np.ndarray) -> np.ndarray:
+    ys, xs = np.nonzero(np.all(frame == np.array(rendering.AGENT, np.uint8), axis=-1))
+    return np.array([xs.mean(), ys.mean()]) if len(xs) else np.array([np.nan, np.nan])
+
+
+def test_render_writes_a_gif_whose_frames_show_the_agents_moving(trained, tmp_path):
+    gif = tmp_path / "episode.gif"
+    done = tool("render.py", trained, "--out", gif, "--last-frame", tmp_path / "last.png")
+    assert done.returncode == 0, done.stderr
+    with Image.open(gif) as im:
+        frames = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(im)]
+    assert len(frames) == 26                                     # the reset and 25 steps
+    assert sum(np.any(a != b) for a, b in zip(frames, frames[1:])) >= 20
+    first, last = agent_centres(frames[0]), agent_centres(frames[-1])
+    assert np.all(np.isfinite(first)) and np.linalg.norm(first - last) > 2.0   # the agents' pixels moved
+
+
+def test_a_missing_checkpoint_is_one_line_and_exit_status_2(trained, tmp_path):
+    broken = tmp_path / "broken"
+    shutil.copytree(trained, broken)
+    (broken / "checkpoints" / "agent_1.pt").unlink()
+    for name, extra in (("evaluate.py", []), ("render.py", ["--out", tmp_path / "x.gif"])):
+        done = tool(name, broken, *extra)
+        assert done.returncode == 2, (name, done.stdout, done.stderr)
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and "agent_1.pt" in lines[0], (name, done.stderr)
+    assert not (tmp_path / "x.gif").exists()
+
+
+def grid(out, *extra: str) -> subprocess.CompletedProcess:
+    return tool("run_experiment.py", "--tasks", "formation", "--algos", "dpdac-er", "dac-er", "--seeds", "0", "1",
+                "--set", *TINY, "M=8", "--eval-episodes", "3", "--out", out, *extra, timeout=280)
+
+
+def test_small_grid_gives_folders_plot_summary_and_skips_finished_runs(tmp_path):
+    out = tmp_path / "grid"
+    done = grid(out)
+    assert done.returncode == 0, done.stdout + done.stderr
+    dirs = [out / "formation" / a / f"seed{s}" for a in ("dpdac-er", "dac-er") for s in (0, 1)]
+    for d in dirs:
+        assert len(rows(d / "metrics.csv")) == 8
+        exp = json.loads((d / "experiment.json").read_text())
+        cfg = json.loads((d / "config.json").read_text())
+        assert exp["config"]["M"] == 8 and exp["config"]["l_pi"] == 4e-4 and exp["attempts"][-1]["returncode"] == 0
+        assert cfg["learner"]["algo"] == exp["algo"] and cfg["run"]["n_agents"] == 3
+        assert (d / "evaluation.json").exists()
+    assert (out / "curves.png").stat().st_size > 30_000
+    summary = json.loads((out / "evaluation_summary.json").read_text())
+    assert sorted(g["label"] for g in summary["groups"]) == ["dac-er", "dpdac-er"]
+    assert all(g["seeds"] == [0, 1] for g in summary["groups"])
+    assert "| formation | dpdac-er | 2 |" in (out / "evaluation_summary.md").read_text()
+    stamps = {d: (d / "metrics.csv").stat().st_mtime_ns for d in dirs}
+
+    again = grid(out)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert "4 finished already (skipped)" in again.stdout and "starting" not in again.stdout
+    assert {d: (d / "metrics.csv").stat().st_mtime_ns for d in dirs} == stamps
+
+
+def test_an_interrupted_grid_continues_where_it_stopped(tmp_path):
+    out = tmp_path / "grid"
+    cmd = [sys.executable, str(ROOT / "launch" / "run_experiment.py"), "--tasks", "formation", "--algos", "dpdac-er",
+           "--seeds", "0", "--set", *TINY, "M=150", "checkpoint_every=10", "--eval-episodes", "0",
+           "--progress-every", "1", "--out", str(out)]
+    metrics = out / "formation" / "dpdac-er" / "seed0" / "metrics.csv"
+    proc = subprocess.Popen(cmd, cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while (not metrics.exists() or len(rows(metrics)) < 15) and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.stdout.read()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        text, _ = proc.communicate(timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, text
+    assert "interrupted" in text and "episodes" in text
+    stopped = len(rows(metrics))
+    assert 15 <= stopped < 150, text
+
+    done = subprocess.run(cmd, cwd=str(ROOT), capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "1 to resume" in done.stdout and "resuming formation/dpdac-er/seed0" in done.stdout
+    assert [int(r["episode"]) for r in rows(metrics)] == list(range(150))
+    attempts = json.loads((metrics.parent / "experiment.json").read_text())["attempts"]
+    assert [a["state"] for a in attempts] == ["new", "resume"] and attempts[-1]["episodes"] == 150
+    assert "resumed from" in (metrics.parent / "logs" / "agent_0.log").read_text()
