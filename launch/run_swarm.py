@@ -154,6 +154,9 @@ class Swarm:
         (out / "logs").mkdir(parents=True, exist_ok=True)
         self.env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
                         PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
+        # Zenoh 1.10 closes a dead link with a 10 s linger inside one of two rx threads, stalling a process's
+        # other links meanwhile (eclipse-zenoh/zenoh#2350); more rx workers keep the live links flowing
+        self.env.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 4))")
         self.commands: dict[str, list[str]] = {}
         if "env" in roles:
             self.commands["env_server"] = ["-m", "env_server"]

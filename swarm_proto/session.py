@@ -29,8 +29,8 @@ class NetConfig:
     rendezvous: str = field(default="tcp/127.0.0.1:7447",
                             metadata={"help": "endpoint the env server listens on; others connect to it"})
     listen: tuple[str, ...] = field(default=(), metadata={
-        "help": "extra endpoints this node listens on (default: the rendezvous for the env server, "
-                "<rendezvous protocol>/127.0.0.1:0 for the others)"})
+        "help": "endpoints the topology service and agents listen on (default <rendezvous protocol>/127.0.0.1:0);"
+                " the env server listens on the rendezvous only"})
     connect: tuple[str, ...] = field(default=(), metadata={
         "help": "extra endpoints to connect to (e.g. other agents on other hosts, for reconnection)"})
     lease_ms: int = field(default=4000, metadata={"help": "Zenoh link lease; a frozen peer is noticed after ~1 lease"})
@@ -89,7 +89,7 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: 
             int(1e6 * min(net.round_timeout_s, net.lease_ms / 1000.0)),
     }
     if is_rendezvous:
-        ours["listen/endpoints"] = [net.rendezvous, *net.listen]
+        ours["listen/endpoints"] = [net.rendezvous]   # --listen is for the other roles on this host
         ours["connect/endpoints"] = list(net.connect)
     else:
         listen = list(net.listen) or [f"{net.rendezvous.split('/')[0]}/127.0.0.1:0"]   # same protocol (tcp, tls)
