@@ -212,8 +212,14 @@ class EnvServer:
         return self.ready.pop(episode, {})
 
     def gather(self, episode: int, t: int) -> tuple[np.ndarray, int]:
-        expected = [i for i in self.playing if i in self.alive or episode == self.first_episode]
+        """The joint action of step t. An agent that missed a step is not waited for again this episode (it
+        rejoins at the next one), so a frozen or lagging agent costs at most one action timeout per episode."""
+        if t == 0:
+            self.lagging: set[int] = set()
+        expected = [i for i in self.playing
+                    if (i in self.alive or episode == self.first_episode) and i not in self.lagging]
         self.wait_until(lambda: all((episode, t, i) in self.actions for i in expected), self.net.action_timeout_s)
+        self.lagging.update(i for i in expected if (episode, t, i) not in self.actions)
         joint = np.zeros((self.run.n_agents, self.act_dim), np.float32)
         missing = 0
         for i in range(self.run.n_agents):

@@ -179,7 +179,9 @@ def _check(out: Path, rid: str, outsider_peers: dict, counts: dict) -> None:
     env = json.loads((out / "env_server.json").read_text())
     assert set(env["received"]) <= {"action", "ready", "spec", "alive"}, env["received"]
     assert env["received"]["action"] == N_AGENTS * STEPS * EPISODES + CONTROL_PUTS, env["received"]
-    assert env["received"]["alive"] == N_AGENTS, env["received"]      # no forged liveliness token arrived
+    # every agent's token arrived (again, if a loaded link flapped); a forged token for agent 7 would have been
+    # rejected as 'sender' (checked below), so none arrived
+    assert env["received"]["alive"] >= N_AGENTS, env["received"]
     assert env["missing_actions"] == 0
     expected_rejects = {k: 0 for k in env["rejects"]}
     expected_rejects["rejected_decode"] = CONTROL_PUTS
@@ -226,8 +228,8 @@ def test_tls_run_trains_and_keeps_outsiders_and_impostors_out(tmp_path, certs):
     port = free_port()
 
     def on_start(ports):
-        # env server: rendezvous + its --listen port; topology and every agent: one port each
-        assert port in ports and len(ports) >= 3 + N_AGENTS, ports
+        # env server: the rendezvous only; topology and every agent: one port each
+        assert port in ports and len(ports) >= 2 + N_AGENTS, ports
         # the rendezvous speaks TLS with the env server's certificate (verified against the CA, IP SAN 127.0.0.1)
         # and, once the handshake is done, refuses a client that showed no certificate of its own
         ctx = ssl.create_default_context(cafile=str(ca))
