@@ -34,6 +34,7 @@ from swarm_proto.messages import (Ack, Action, Control, Neighbours, Params, Prot
 from swarm_proto.session import BLOCK, Deadline, Inbox, NetConfig, open_session
 
 log = logging.getLogger("agent")
+OVERTAKEN = object()    # a later episode started while we waited for a step of this one
 RETRY_S = 0.02          # pause before re-asking a queryable that was not (yet) reachable
 MAX_HELD_QUERIES = 64   # parameter queries held for a future round, at most
 
@@ -421,8 +422,10 @@ class AgentNode:
         return {j: joint[j] for j in self.acting_for}
 
     def _step_outcome(self, episode: int, t: int):
+        """The next step with this agent's reward and cost; ``OVERTAKEN`` once a later episode has begun (we fell
+        behind, e.g. after a pause: waiting for the rest of this one would only delay joining the next)."""
         if (episode, t + 1) not in self.steps or any((episode, t, j) not in self.rewards for j in self.acting_for):
-            return None
+            return OVERTAKEN if any(e > episode for e, _ in self.steps) else None
         rewards = [self.rewards[(episode, t, j)] for j in self.acting_for]
         return (self.steps[(episode, t + 1)], float(np.mean([r.reward for r in rewards])),
                 float(np.mean([r.cost for r in rewards])))
@@ -440,7 +443,7 @@ class AgentNode:
                                                                         self.rid, j), congestion_control=BLOCK)
             got = self.wait_for(lambda: self._step_outcome(episode, t),
                                 self.net.step_timeout_s + self.net.action_timeout_s, f"step {episode}/{t + 1}")
-            if got is None:
+            if got is None or got is OVERTAKEN:
                 self.counters["steps_missed"] += 1
                 complete = False
                 break
