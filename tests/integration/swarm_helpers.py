@@ -65,6 +65,17 @@ def wait_for_file(path: Path, timeout_s: float, proc: subprocess.Popen | None = 
         time.sleep(0.05)
 
 
+def wait_rows(path: Path, n: int, proc: subprocess.Popen, timeout_s: float = 120.0) -> int:
+    """Wait until the CSV at ``path`` has at least ``n`` rows, while the swarm still runs; the row count."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if path.exists() and len(rows(path)) >= n:
+            return len(rows(path))
+        assert proc.poll() is None, f"the swarm ended before {path} had {n} rows"
+        assert time.monotonic() < deadline, f"{path} never reached {n} rows"
+        time.sleep(0.05)
+
+
 def rows(path: Path) -> list[dict]:
     with open(path, newline="") as fh:
         return list(csv.DictReader(fh))

@@ -36,7 +36,7 @@ import pytest
 import zenoh
 
 from security.intruders import Intruder, listening_ports, peer_config, tls_client, wait_until
-from swarm_helpers import FAST, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file
+from swarm_helpers import FAST, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file, wait_rows
 from launch.make_certs import make_ca, make_leaf, make_self_signed, process_names
 from swarm_proto import keys
 from swarm_proto.messages import Action, encode
@@ -85,16 +85,6 @@ def test_make_certs_writes_a_ca_certificates_and_loadable_configs(certs):
         acl = json.loads(conf.get_json("access_control"))
         assert acl["enabled"] is True and acl["default_permission"] == "deny"
     assert stat.S_IMODE((certs / "ca.key").stat().st_mode) == 0o600
-
-
-def _wait_rows(path: Path, n: int, proc, timeout_s: float = 120.0) -> int:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if path.exists() and len(rows(path)) >= n:
-            return len(rows(path))
-        assert proc.poll() is None, "the swarm ended before the attack"
-        assert time.monotonic() < deadline, f"{path} never reached {n} rows"
-        time.sleep(0.05)
 
 
 def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
@@ -203,7 +193,7 @@ def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None
     with swarm(out, "--agents", str(N_AGENTS), "--episodes", str(EPISODES), *FAST, *flags) as proc:
         wait_for_file(out / "config.json", 60, proc)
         rid = config(out)["run"]["run_id"]
-        before = _wait_rows(out / "metrics.csv", 2, proc)
+        before = wait_rows(out / "metrics.csv", 2, proc)
         ports = listening_ports(json.loads((out / "pids.json").read_text()).values())
         if on_start is not None:
             on_start(ports)

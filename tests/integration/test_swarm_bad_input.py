@@ -15,23 +15,13 @@ import numpy as np
 import pytest
 import zenoh
 
-from swarm_helpers import FAST, config, finish, launcher_log, rows, swarm, wait_for_file
+from swarm_helpers import FAST, config, finish, launcher_log, rows, swarm, wait_for_file, wait_rows
 from swarm_proto import keys
 from swarm_proto.messages import Action, Reward, Step, encode
 from topology.graph import sample_graph
 
 pytestmark = pytest.mark.timeout(300)
 EPISODES = 60
-
-
-def _wait_rows(path, n, proc, timeout_s=120.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        if path.exists() and len(rows(path)) >= n:
-            return len(rows(path))
-        assert proc.poll() is None, "swarm ended before the attack"
-        assert time.monotonic() < deadline, f"{path} never reached {n} rows"
-        time.sleep(0.05)
 
 
 def _wait_peers(session, rid, proc, timeout_s=30.0):
@@ -69,7 +59,7 @@ def test_malformed_messages_are_counted_and_the_run_goes_on(tmp_path):
         wait_for_file(out / "config.json", 60, proc)
         cfg = config(out)
         rid, seed = cfg["run"]["run_id"], cfg["run"]["seed"]
-        done_rounds = _wait_rows(out / "metrics.csv", 2, proc)
+        done_rounds = wait_rows(out / "metrics.csv", 2, proc)
 
         conf = zenoh.Config()
         conf.insert_json5("mode", '"peer"')
