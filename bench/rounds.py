@@ -1,0 +1,524 @@
+"""One consensus round with the real parameter payloads on the real graph, three ways, among N processes:
+
+* ``zenoh``: the system itself. Each worker is a real ``AgentNode`` (its own Zenoh session from
+  ``swarm_proto.session.open_session``, its queryable, its liveliness token, its Learner at the benchmark's
+  hidden size); the real topology service (``python -m topology``) answers the neighbour queries, and one
+  process is the rendezvous. Every round is ``AgentNode.consensus_round(k)``: topology get, parameter gets
+  answered by the neighbours' queryables, verdicts, the mix and the load into the networks.
+* ``tcp``: the same bytes (the encoded ``Params`` message each node serves) pushed point-to-point over
+  persistent loopback TCP connections, one frame each way per link of G_k; transport only.
+* ``tcp_mix``: the same, plus the arithmetic a node does around the transport (encode its Params, decode and
+  check each neighbour's, the Metropolis mix): the round a leaner runtime could reach on TCP;
+* ``gloo``: ``torch.distributed`` (gloo) ``isend``/``irecv`` of the same tensors (one per parameter group) to
+  and from each round-k neighbour.
+
+All three use G_k = ``topology.graph.sample_graph(N, k, seed, "random", density)``, and start round k at the
+same scheduled instant in every process (``T0 + k * period``, CLOCK_MONOTONIC). A round's wall time is the
+last process's end minus the scheduled start. Run by ``bench.run``; ``python -m bench.rounds --worker ...``
+is the per-process entry.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import selectors
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from bench.common import ROOT, child_env, free_port, med, python, stats
+
+now = time.monotonic
+STARTED = now()
+METHODS = ("zenoh", "tcp", "tcp_mix", "gloo")
+
+
+# --- shared ------------------------------------------------------------------------------------------------
+def consensus_payloads(n: int, task: str, hidden: int, seed: int, out: Path) -> dict:
+    """Every agent's real consensus vectors (Learner of agent i, seeded as the node seeds it), saved for the
+    workers; returns the sizes."""
+    from agent_node.config import LearnerConfig
+    from agent_node.learner import Learner
+    from bench.common import one_thread
+    from swarm_tasks import make_env
+    one_thread()
+    env = make_env(task, n_agents=n)
+    a0 = env.possible_agents[0]
+    obs_dim = int(np.prod(env.observation_space(a0).shape))
+    act_dim = int(np.prod(env.action_space(a0).shape))
+    cfg = LearnerConfig(hidden=hidden).resolved(task)
+    arrays = {}
+    for i in range(n):
+        learner = Learner(agent=i, n_agents=n, obs_dim=obs_dim, act_dim=act_dim, cfg=cfg, episode_length=25,
+                          seed=seed * 7919 + i)
+        for name, v in learner.consensus_vectors().items():
+            arrays[f"{i}/{name}"] = v
+    np.savez(out, **arrays)
+    sizes = {k.split("/", 1)[1]: int(v.size) for k, v in arrays.items() if k.startswith("0/")}
+    return {"obs_dim": obs_dim, "act_dim": act_dim, "floats": sizes, "floats_total": sum(sizes.values())}
+
+
+def load_vectors(path: Path, rank: int) -> dict[str, np.ndarray]:
+    with np.load(path) as z:
+        return {k.split("/", 1)[1]: z[k].copy() for k in z.files if k.split("/", 1)[0] == str(rank)}
+
+
+def graph(spec: dict, k: int) -> np.ndarray:
+    from topology.graph import sample_graph
+    return sample_graph(spec["n"], k, spec["seed"], "random", spec["density"])
+
+
+def _touch(path: Path, text: str = "") -> None:
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _wait_file(path: Path, timeout_s: float, idle=None) -> bool:
+    end = now() + timeout_s
+    while not path.exists():
+        if now() > end:
+            return False
+        if idle:
+            idle(0.02)
+        else:
+            time.sleep(0.02)
+    return True
+
+
+def _schedule(spec: dict, wd: Path, idle=None) -> float:
+    if not _wait_file(wd / "start.json", spec["start_timeout_s"], idle):
+        raise SystemExit("no start signal")
+    return float(json.loads((wd / "start.json").read_text())["t0"])
+
+
+def _sleep_until(t: float, idle=None) -> None:
+    while True:
+        left = t - now()
+        if left <= 0:
+            return
+        if idle:
+            idle(min(left, 0.05))
+        else:
+            time.sleep(left)
+
+
+# --- workers -----------------------------------------------------------------------------------------------
+def worker_tcp(spec: dict, rank: int, wd: Path, arithmetic: bool = False) -> None:
+    """Raw TCP transport of the encoded Params; with ``arithmetic`` also what a node computes around it: encode
+    its own message, decode + shape/norm checks of each neighbour's, the Metropolis mix (Zenoh, the topology
+    service and the verdicts left out)."""
+    from agent_node.consensus import mix
+    from swarm_proto.messages import Params, decode, encode
+    from topology.graph import metropolis_weights, neighbours_of
+    n = spec["n"]
+    vectors = load_vectors(wd / "vectors.npz", rank)
+    payload = encode(Params(round=0, tensors=vectors), spec["run_id"], rank)
+    frame = struct.pack("<Q", len(payload)) + payload
+    lst = socket.socket()
+    lst.bind(("127.0.0.1", 0))
+    lst.listen(n)
+    _touch(wd / f"port_{rank}", str(lst.getsockname()[1]))
+    for j in range(n):
+        _wait_file(wd / f"port_{j}", spec["start_timeout_s"])
+    socks: dict[int, socket.socket] = {}
+    for j in range(rank):
+        s = socket.create_connection(("127.0.0.1", int((wd / f"port_{j}").read_text())))
+        s.sendall(struct.pack("<I", rank))
+        socks[j] = s
+    for _ in range(n - 1 - rank):
+        conn, _ = lst.accept()
+        j = struct.unpack("<I", _recv_exact(conn, 4))[0]
+        socks[j] = conn
+    for s in socks.values():
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        s.setblocking(False)
+    _touch(wd / f"ready_{rank}")
+    t0 = _schedule(spec, wd)
+    records = []
+    sel = selectors.DefaultSelector()
+    for k in range(spec["rounds"]):
+        adj = graph(spec, k)
+        nbrs = [int(j) for j in np.flatnonzero(adj[rank])]
+        sched = t0 + k * spec["period_s"]
+        _sleep_until(sched)
+        start = now()
+        if arithmetic:
+            payload = encode(Params(round=k, tensors=vectors), spec["run_id"], rank)
+            frame = struct.pack("<Q", len(payload)) + payload
+        out = {j: 0 for j in nbrs}
+        head = {j: bytearray() for j in nbrs}
+        body: dict[int, bytearray] = {}
+        got = {j: 0 for j in nbrs}
+        done_in: set[int] = set()
+        mv = memoryview(frame)
+        for j in nbrs:
+            sel.register(socks[j], selectors.EVENT_READ | selectors.EVENT_WRITE, j)
+        while len(done_in) < len(nbrs) or any(out[j] < len(frame) for j in nbrs):
+            for key, events in sel.select(timeout=1.0):
+                j, s = key.data, key.fileobj
+                if events & selectors.EVENT_WRITE and out[j] < len(frame):
+                    try:
+                        out[j] += s.send(mv[out[j]:out[j] + (1 << 20)])
+                    except BlockingIOError:
+                        pass
+                if events & selectors.EVENT_READ and j not in done_in:
+                    try:
+                        if len(head[j]) < 8:
+                            head[j] += s.recv(8 - len(head[j]))
+                            if len(head[j]) == 8:
+                                body[j] = bytearray(struct.unpack("<Q", head[j])[0])
+                        else:
+                            got[j] += s.recv_into(memoryview(body[j])[got[j]:])
+                    except BlockingIOError:
+                        pass
+                    if j in body and got[j] == len(body[j]):
+                        done_in.add(j)
+                want = (selectors.EVENT_READ if j not in done_in else 0) | (
+                    selectors.EVENT_WRITE if out[j] < len(frame) else 0)
+                if want == 0:
+                    sel.unregister(s)
+                elif want != key.events:
+                    sel.modify(s, want, j)
+        if arithmetic:
+            got_vectors = {}
+            for j in nbrs:
+                msg = decode(bytes(body[j]), Params, spec["run_id"], j)
+                for name, arr in msg.tensors.items():
+                    if arr.shape != vectors[name].shape or not np.isfinite(np.linalg.norm(arr)):
+                        raise ValueError(f"bad {name} from {j}")
+                got_vectors[j] = msg.tensors
+            _, wts, self_w = neighbours_of(adj, metropolis_weights(adj), rank)
+            vectors, _ = mix(vectors, got_vectors, dict(zip(nbrs, wts.tolist())), self_w)
+        end = now()
+        records.append({"k": k, "sched": sched, "start": start, "end": end, "neighbours": nbrs,
+                        "received_from": sorted(done_in), "bytes_sent": len(payload) * len(nbrs),
+                        "payload_bytes": len(payload)})
+    _touch(wd / f"result_{rank}.json", json.dumps({"rank": rank, "records": records}))
+    _wait_file(wd / "done", spec["start_timeout_s"])
+    for s in socks.values():
+        s.close()
+    lst.close()
+
+
+def _recv_exact(s: socket.socket, size: int) -> bytes:
+    buf = b""
+    while len(buf) < size:
+        chunk = s.recv(size - len(buf))
+        if not chunk:
+            raise ConnectionError("peer closed")
+        buf += chunk
+    return buf
+
+
+def worker_gloo(spec: dict, rank: int, wd: Path) -> None:
+    from datetime import timedelta
+
+    import torch
+    import torch.distributed as dist
+    torch.set_num_threads(1)
+    n = spec["n"]
+    vectors = load_vectors(wd / "vectors.npz", rank)
+    names = sorted(vectors)
+    tensors = [torch.from_numpy(vectors[g]) for g in names]
+    bufs = {j: [torch.empty_like(t) for t in tensors] for j in range(n) if j != rank}
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{spec['port']}", rank=rank, world_size=n,
+                            timeout=timedelta(seconds=spec["start_timeout_s"]))
+    dist.barrier()
+    _touch(wd / f"ready_{rank}")
+    t0 = _schedule(spec, wd)
+    records = []
+    nbytes = sum(t.numel() * t.element_size() for t in tensors)
+    for k in range(spec["rounds"]):
+        nbrs = [int(j) for j in np.flatnonzero(graph(spec, k)[rank])]
+        sched = t0 + k * spec["period_s"]
+        _sleep_until(sched)
+        start = now()
+        reqs = []
+        for j in nbrs:
+            for g, t in enumerate(tensors):
+                reqs.append(dist.isend(t, dst=j, tag=g))
+                reqs.append(dist.irecv(bufs[j][g], src=j, tag=g))
+        for r in reqs:
+            r.wait()
+        end = now()
+        records.append({"k": k, "sched": sched, "start": start, "end": end, "neighbours": nbrs,
+                        "received_from": nbrs, "bytes_sent": nbytes * len(nbrs), "payload_bytes": nbytes})
+    _touch(wd / f"result_{rank}.json", json.dumps({"rank": rank, "records": records}))
+    _wait_file(wd / "done", spec["start_timeout_s"])
+    dist.barrier()
+    dist.destroy_process_group()
+
+
+def _zenoh_setup(spec: dict, wd: Path):
+    from agent_node.config import LearnerConfig
+    from swarm_proto.config import RunConfig
+    from swarm_proto.session import NetConfig
+    run = RunConfig(run_id=spec["run_id"], task=spec["task"], n_agents=spec["n"], episodes=spec["rounds"] + 1,
+                    seed=spec["seed"], out_dir=str(wd / "run"))
+    net = NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_off" not in spec.get("levers", ""))
+    cfg = LearnerConfig(hidden=spec["hidden"]).resolved(spec["task"])
+    return run, net, cfg
+
+
+def worker_hub(spec: dict, wd: Path) -> None:
+    """The rendezvous (the env server's role in a run): one Zenoh session that listens."""
+    from swarm_proto.session import open_session
+    _, net, _ = _zenoh_setup(spec, wd)
+    session = open_session(net, name="env_server", is_rendezvous=True)
+    try:
+        _touch(wd / "ready_hub")
+        _wait_file(wd / "done", spec["start_timeout_s"] + spec["rounds"] * spec["period_s"] + 60)
+        time.sleep(0.5)
+    finally:
+        session.close()
+
+
+def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
+    probe_levers = ",".join(x for x in spec.get("levers", "").split(",") if x and x != "shm_off")
+    if probe_levers:
+        from bench import probe
+        probe.install(None, probe_levers, config=str(wd / "config.json"))
+    from agent_node.node import AgentNode
+    from bench.common import one_thread
+    from swarm_proto.messages import Ack
+    from swarm_proto.session import open_session
+    one_thread()
+    import agent_node.node as node_module
+    run, net, cfg = _zenoh_setup(spec, wd)
+    n = spec["n"]
+    marks = {"started": STARTED, "imported": now()}
+    node = AgentNode(run, net, cfg, rank)
+    node.session = open_session(net, name=f"agent_{rank}", agent=rank)
+    marks["session"] = now()
+    decls = []
+    try:
+        decls = node.declare()
+        node.build(Ack(episode=0, n_agents=n, obs_dim=spec["obs_dim"], act_dim=spec["act_dim"]))
+        marks["built"] = now()
+        decls += node.announce()
+        node.wait_for(lambda: True if len(node.alive_agents) == n else None, spec["start_timeout_s"], "peers")
+        if len(node.alive_agents) != n:
+            raise SystemExit(f"agent {rank} sees only {sorted(node.alive_agents)}")
+        marks["peers"] = now()
+        phases = _time_round_phases(node, node_module)
+        _touch(wd / f"ready_{rank}")
+        t0 = _schedule(spec, wd, idle=node.pump)
+        records = []
+        for k in range(spec["rounds"]):
+            sched = t0 + k * spec["period_s"]
+            _sleep_until(sched, idle=node.pump)
+            start = now()
+            report = node.consensus_round(k)
+            end = now()
+            records.append({"k": k, "sched": sched, "start": start, "end": end, "seconds": report.seconds,
+                            "phases": _phase_split(phases, start, end),
+                            "neighbours": report.neighbours, "received_from": report.received_from,
+                            "missing": report.missing, "bytes_sent": len(node.serving_payload) * len(node.sent_to),
+                            "payload_bytes": len(node.serving_payload)})
+        _touch(wd / f"result_{rank}.json", json.dumps({"rank": rank, "records": records, "setup": marks,
+                                                        "rejects": dict(node.rejects.counts)}))
+        _wait_file(wd / "done", spec["start_timeout_s"], idle=node.pump)
+        end = now() + 0.3
+        while now() < end:
+            node.pump(0.05)
+    finally:
+        for d in decls:
+            d.undeclare()
+        node.session.close()
+
+
+def _time_round_phases(node, node_module) -> dict:
+    """Wrap the steps of ``AgentNode.consensus_round`` on this instance to time them (the code is unchanged)."""
+    marks: dict[str, list] = {"topology": [], "serve": [], "params_ok": [], "verdict_sent": [], "mix": [],
+                              "load": []}
+
+    def timed(name, fn):
+        def wrapper(*a, **kw):
+            t0 = now()
+            out = fn(*a, **kw)
+            marks[name].append((t0, now()))
+            return out
+        return wrapper
+    node.neighbours = timed("topology", node.neighbours)
+    node.serve_round = timed("serve", node.serve_round)
+    node._check_params = timed("params_ok", node._check_params)
+    node._send_verdict = timed("verdict_sent", node._send_verdict)
+    node.learner.load_consensus_vectors = timed("load", node.learner.load_consensus_vectors)
+    node_module.mix = timed("mix", node_module.mix)
+    return marks
+
+
+def _phase_split(marks: dict, start: float, end: float) -> dict:
+    """Split one round [start, end] into: topology get, encode+serve, waiting for the neighbours' parameters
+    (decode and checks included), waiting for their verdicts, mix, load into the networks."""
+    def within(name):
+        return [(a, b) for a, b in marks[name] if start <= a <= end]
+    topo, serve, ok, mix, load = (within(k) for k in ("topology", "serve", "params_ok", "mix", "load"))
+    t_topo = topo[-1][1] if topo else start
+    t_serve = serve[-1][1] if serve else t_topo
+    t_params = max([b for _, b in ok], default=t_serve)
+    t_mix0 = mix[-1][0] if mix else end
+    out = {"topology": t_topo - start, "serve_encode": t_serve - t_topo, "fetch_params": max(0.0, t_params - t_serve),
+           "verdicts": max(0.0, t_mix0 - max(t_params, t_serve)),
+           "mix": sum(b - a for a, b in mix), "load": sum(b - a for a, b in load),
+           "check_decode": sum(b - a for a, b in ok)}
+    for name in marks:
+        marks[name] = [m for m in marks[name] if m[0] > end]
+    return out
+
+
+# --- coordinator ---------------------------------------------------------------------------------------------
+def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed: int, density: float,
+               workdir: Path, vectors: Path, sizes: dict, period_s: float | None = None,
+               timeout_s: float = 240.0, levers: str = "", log=print) -> dict:
+    wd = workdir / f"{method}{'_' + levers.replace(',', '_') if levers else ''}_n{n}"
+    shutil.rmtree(wd, ignore_errors=True)
+    (wd / "run").mkdir(parents=True)
+    shutil.copy(vectors, wd / "vectors.npz")
+    period_s = period_s or (0.3 + 0.02 * n)
+    spec = {"method": method, "n": n, "rounds": rounds, "period_s": period_s, "task": task, "hidden": hidden,
+            "seed": seed, "density": density, "obs_dim": sizes["obs_dim"], "act_dim": sizes["act_dim"],
+            "port": free_port(), "run_id": "b" + uuid.uuid4().hex[:10], "start_timeout_s": timeout_s,
+            "levers": levers}
+    (wd / "spec.json").write_text(json.dumps(spec))
+    env = child_env(GLOO_SOCKET_IFNAME="lo")
+    procs: dict[str, subprocess.Popen] = {}
+    logs = []
+
+    def spawn(name: str, args: list[str]) -> None:
+        fh = open(wd / f"{name}.log", "w")
+        logs.append(fh)
+        procs[name] = subprocess.Popen([python(), *args], stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                       cwd=str(ROOT))
+
+    def check(deadline: float, what: str) -> None:
+        bad = [k for k, p in procs.items() if p.poll() not in (None, 0)]
+        if bad:
+            raise RuntimeError(f"{method} N={n}: {bad} failed while waiting for {what}: "
+                               + (wd / f"{bad[0]}.log").read_text()[-1500:])
+        if now() > deadline:
+            raise RuntimeError(f"{method} N={n}: timed out waiting for {what}")
+
+    started = now()
+    try:
+        if method == "zenoh":
+            from agent_node.config import LearnerConfig
+            from swarm_proto.config import RunConfig, write_config
+            from swarm_proto.session import NetConfig
+            from topology.service import TopologyConfig
+            spawn("hub", ["-m", "bench.rounds", "--worker", "hub", "--dir", str(wd)])
+            deadline = now() + timeout_s
+            while not (wd / "ready_hub").exists():
+                check(deadline, "the rendezvous")
+                time.sleep(0.05)
+            write_config(wd / "config.json", {
+                "run": RunConfig(run_id=spec["run_id"], task=task, n_agents=n, episodes=rounds + 1, seed=seed,
+                                 out_dir=str(wd / "run")),
+                "net": NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_off" not in levers),
+                "topology": TopologyConfig(graph="random", density=density),
+                "learner": LearnerConfig(hidden=hidden).resolved(task)})
+            spawn("topology", ["-m", "topology", "--config", str(wd / "config.json")])
+        for i in range(n):
+            spawn(f"rank{i}", ["-m", "bench.rounds", "--worker", method, "--rank", str(i), "--dir", str(wd)])
+        deadline = now() + timeout_s
+        while not all((wd / f"ready_{i}").exists() for i in range(n)):
+            check(deadline, "the workers to be ready")
+            time.sleep(0.05)
+        setup_s = now() - started
+        t0 = now() + 0.5
+        _touch(wd / "start.json", json.dumps({"t0": t0}))
+        deadline = now() + 0.5 + rounds * period_s + timeout_s
+        while not all((wd / f"result_{i}.json").exists() for i in range(n)):
+            check(deadline, "the rounds")
+            time.sleep(0.05)
+        (wd / "done").write_text("")
+        results = [json.loads((wd / f"result_{i}.json").read_text()) for i in range(n)]
+    finally:
+        (wd / "done").write_text("")
+        end = now() + 20
+        for name, p in procs.items():
+            if name == "topology":
+                continue
+            try:
+                p.wait(timeout=max(0.1, end - now()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        if "topology" in procs:
+            procs["topology"].send_signal(signal.SIGTERM)
+            try:
+                procs["topology"].wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                procs["topology"].kill()
+                procs["topology"].wait()
+        for fh in logs:
+            fh.close()
+    out = summarise(method, n, results, spec, setup_s)
+    out["levers"] = levers
+    return out
+
+
+def summarise(method: str, n: int, results: list[dict], spec: dict, setup_s: float) -> dict:
+    by_round: dict[int, list[dict]] = {}
+    for res in results:
+        for rec in res["records"]:
+            by_round.setdefault(rec["k"], []).append(rec)
+    walls, per_agent, late, bytes_round, links, missing = [], [], [], [], [], 0
+    for k, recs in sorted(by_round.items()):
+        sched = recs[0]["sched"]
+        walls.append(max(r["end"] for r in recs) - sched)
+        per_agent.extend(r["end"] - r["start"] for r in recs)
+        late.append(max(r["start"] for r in recs) - sched)
+        bytes_round.append(sum(r["bytes_sent"] for r in recs))
+        links.append(sum(len(r["neighbours"]) for r in recs) // 2)
+        missing += sum(len(set(r["neighbours"]) - set(r["received_from"])) for r in recs)
+    skip = 1 if len(walls) > 3 else 0     # the first round warms caches and connections
+    phases = {}
+    recs_used = [r for res in results for r in res["records"] if r["k"] >= skip and "phases" in r]
+    if recs_used:
+        phases = {name: med([r["phases"][name] for r in recs_used]) for name in recs_used[0]["phases"]}
+    setup = {}
+    marks = [res["setup"] for res in results if "setup" in res]
+    if marks:
+        keys = list(marks[0])
+        setup = {f"{b}_s": med([m[b] - m[a] for m in marks]) for a, b in zip(keys, keys[1:])}
+    payload = results[0]["records"][0]["payload_bytes"] if results and results[0]["records"] else 0
+    return {"method": method, "n": n, "rounds": len(walls), "rounds_used": len(walls) - skip,
+            "period_s": spec["period_s"], "setup_s": round(setup_s, 2),
+            "round_wall_s": stats(walls[skip:]), "per_agent_s": stats(per_agent[skip * n:]),
+            "start_lateness_s": stats(late[skip:]), "payload_bytes": payload,
+            "phases_median_s": phases, "worker_setup_s": setup,
+            "bytes_per_round": med(bytes_round), "links_per_round": med(links), "links_failed": missing,
+            "rejects": {k: v for res in results for k, v in res.get("rejects", {}).items()}}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.rounds")
+    ap.add_argument("--worker", required=True, choices=(*METHODS, "hub"))
+    ap.add_argument("--rank", type=int, default=-1)
+    ap.add_argument("--dir", type=Path, required=True)
+    args = ap.parse_args(argv)
+    spec = json.loads((args.dir / "spec.json").read_text())
+    if args.worker == "hub":
+        worker_hub(spec, args.dir)
+    elif args.worker in ("tcp", "tcp_mix"):
+        worker_tcp(spec, args.rank, args.dir, arithmetic=args.worker == "tcp_mix")
+    elif args.worker == "gloo":
+        worker_gloo(spec, args.rank, args.dir)
+    else:
+        worker_zenoh(spec, args.rank, args.dir)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
