@@ -1,3 +1,4 @@
 from agent_node.node import main
+from swarm_proto.session import exit_process
 
-raise SystemExit(main())
+exit_process(main())

@@ -10,11 +10,11 @@ import math
 
 import numpy as np
 import torch
-from torch.nn.utils import parameters_to_vector, vector_to_parameters
+from torch.nn.utils import parameters_to_vector
 
 from agent_node.config import LearnerConfig, discounted_threshold
 from agent_node.losses import actor_loss, critic_loss, critic_targets, dual_loss, temperature_loss
-from agent_node.networks import GaussianActor, MLPCritic
+from agent_node.networks import GaussianActor, MLPCritic, NumpyPolicy
 
 CONSENSUS_GROUPS = ("critic_r", "critic_c", "actor", "lambda")
 
@@ -35,12 +35,26 @@ def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) ->
             t.mul_(1.0 - tau).add_(s, alpha=tau)
 
 
+def copy_into_parameters(vec: np.ndarray, params: list[torch.nn.Parameter]) -> None:
+    """The inverse of ``parameters_to_vector``, written in place: the parameters keep their storage (which the
+    optimizers and ``NumpyPolicy`` rely on) and their version counters move on."""
+    if vec.size != sum(p.numel() for p in params):
+        raise ValueError(f"vector of {vec.size} values for {sum(p.numel() for p in params)} parameters")
+    flat = torch.from_numpy(np.ascontiguousarray(vec))
+    offset = 0
+    with torch.no_grad():
+        for p in params:
+            p.copy_(flat[offset:offset + p.numel()].view_as(p))
+            offset += p.numel()
+
+
 class Learner:
     def __init__(self, *, agent: int, n_agents: int, obs_dim: int, act_dim: int, cfg: LearnerConfig,
                  episode_length: int, seed: int):
         self.agent, self.n_agents, self.cfg = agent, n_agents, cfg
         torch.manual_seed(seed)
         self.actor = GaussianActor(obs_dim, act_dim, cfg.hidden)
+        self._policy = NumpyPolicy(self.actor, np.random.default_rng([seed, agent, 7]))
         critic_cls = critic_class(cfg.critic)
         critic_agents = 1 if cfg.local_critic else n_agents
         self.q1 = critic_cls(critic_agents, obs_dim, act_dim, cfg.hidden)
@@ -70,11 +84,11 @@ class Learner:
         return float(self.log_lambda.detach().exp()) if self.cfg.safe else 0.0
 
     # --- acting -------------------------------------------------------------------------------------------
-    @torch.no_grad()
     def act(self, obs_i: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        obs = torch.tensor(obs_i, dtype=torch.float32).unsqueeze(0)
-        a = self.actor.deterministic(obs) if deterministic else self.actor.sample(obs)[0]
-        return a.squeeze(0).numpy().astype(np.float32)
+        """π_θ(·|o_i) for one observation: a sample, or tanh(mean) when ``deterministic`` (numpy, see NumpyPolicy)."""
+        if self._policy.actor is not self.actor:      # a subclass replaced the actor
+            self._policy = NumpyPolicy(self.actor, self._policy.rng)
+        return self._policy(obs_i, deterministic)
 
     # --- learning -----------------------------------------------------------------------------------------
     def _policy_all(self, obs_BND: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -179,9 +193,14 @@ class Learner:
         return out
 
     def load_consensus_vectors(self, vectors: dict[str, np.ndarray]) -> None:
+        groups = self._groups()
+        for name, ps in groups.items():       # every size checked before anything is written
+            if np.size(vectors[name]) != sum(p.numel() for p in ps):
+                raise ValueError(f"{name}: vector of {np.size(vectors[name])} values for "
+                                 f"{sum(p.numel() for p in ps)} parameters")
         with torch.no_grad():
-            for name, ps in self._groups().items():
-                vector_to_parameters(torch.as_tensor(np.array(vectors[name], np.float32)), ps)
+            for name, ps in groups.items():
+                copy_into_parameters(np.asarray(vectors[name], np.float32), ps)
             if self.cfg.safe:
                 self.log_lambda.fill_(math.log(max(float(vectors["lambda"][0]), 1e-8)))
 

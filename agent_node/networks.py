@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -37,6 +38,44 @@ class GaussianActor(nn.Module):
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self(obs)[0])
+
+
+class NumpyPolicy:
+    """The actor's per-step forward pass in numpy, for acting one observation at a time.
+
+    A torch forward pass on a single observation costs ~0.4-0.6 ms of dispatch overhead in a process that has
+    just woken up; the same three small matrix products in numpy cost tens of µs. The weights are copied from
+    the torch actor whenever one of its parameters changed (torch bumps ``Tensor._version`` on every in-place
+    update: optimizer steps, ``copy_``, ``load_state_dict``; assigning ``.data`` moves ``data_ptr``), so acting always uses the
+    current policy. Sampling draws from its own seeded generator.
+    """
+
+    def __init__(self, actor: GaussianActor, rng: np.random.Generator):
+        self.actor, self.rng = actor, rng
+        self._stamp: tuple | None = None
+        self._layers: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _refresh(self) -> None:
+        params = list(self.actor.parameters())
+        stamp = tuple((id(p), p.data_ptr(), p._version) for p in params)
+        if stamp == self._stamp:
+            return
+        linears = [m for m in self.actor.body if isinstance(m, nn.Linear)] + [self.actor.mean, self.actor.log_std]
+        self._layers = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
+        self._stamp = stamp
+
+    def __call__(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        self._refresh()
+        *body, (wm, bm), (ws, bs) = self._layers
+        h = np.asarray(obs, np.float32)
+        for w, b in body:
+            h = np.maximum(w @ h + b, np.float32(0.0))
+        mean = wm @ h + bm
+        if deterministic:
+            return np.tanh(mean).astype(np.float32)
+        log_std = np.clip(ws @ h + bs, LOG_STD_MIN, LOG_STD_MAX)
+        noise = self.rng.standard_normal(mean.shape, dtype=np.float32)
+        return np.tanh(mean + np.exp(log_std) * noise).astype(np.float32)
 
 
 def squashed_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:

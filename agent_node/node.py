@@ -31,7 +31,7 @@ from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import (Ack, Action, Control, Neighbours, Params, ProtocolError, Ready, Reject,
                                   RejectCounter, Reward, Step, Verdict, check_index, check_shape, decode, encode)
-from swarm_proto.session import BLOCK, Deadline, Inbox, NetConfig, open_session
+from swarm_proto.session import BLOCK, Deadline, Inbox, NetConfig, exit_process, open_session
 
 log = logging.getLogger("agent")
 OVERTAKEN = object()    # a later episode started while we waited for a step of this one
@@ -179,9 +179,10 @@ class AgentNode:
     def _get(self, selector: str, tag_key, payload: bytes | None = None, timeout_s: float = 1.0) -> None:
         self.replies[tag_key] = []
         self.gets_done.discard(tag_key)
-        put_reply = self.inbox.callback("reply")
-        put_done = self.inbox.callback("get_done")
-        handler = zenoh.handlers.Callback(lambda r: put_reply((tag_key, r)), lambda: put_done(tag_key))
+        put_reply = self.inbox.push("reply")
+        put_done = self.inbox.push("get_done")
+        handler = zenoh.handlers.Callback(lambda r: put_reply((tag_key, r)), lambda: put_done(tag_key),
+                                          indirect=False)
         self.session.get(selector, handler, payload=payload, timeout=timeout_s, congestion_control=BLOCK)
 
     def ask(self, selector: str, tag_key, decode_reply, timeout_s: float, payload: bytes | None = None,
@@ -726,4 +727,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

@@ -12,7 +12,6 @@ import logging
 import time
 from collections.abc import Callable
 
-import numpy as np
 
 from swarm_tasks import TASK_NAMES, make_env
 

@@ -159,33 +159,25 @@ def training_iteration(n: int, *, task: str, hidden: int, seed: int, iterations:
 
 
 # --- micro-measurements ----------------------------------------------------------------------------------
-def numpy_actor(actor):
-    """The GaussianActor's sampling forward pass in numpy (the lever for per-step actions): same weights."""
-    layers = [m for m in actor.body if hasattr(m, "weight")]
-    ws = [(lay.weight.detach().numpy().copy(), lay.bias.detach().numpy().copy()) for lay in layers]
-    wm, bm = actor.mean.weight.detach().numpy().copy(), actor.mean.bias.detach().numpy().copy()
-    wl, bl = actor.log_std.weight.detach().numpy().copy(), actor.log_std.bias.detach().numpy().copy()
-    rng = np.random.default_rng(0)
+def torch_actor(actor):
+    """The GaussianActor's sampling forward pass in torch, on one observation (how agents acted before
+    ``Learner.act`` became a numpy forward pass): the reference for the numpy one."""
+    import torch
 
+    @torch.no_grad()
     def act(o):
-        h = o
-        for w, b in ws:
-            h = np.maximum(w @ h + b, 0.0)
-        mean = wm @ h + bm
-        log_std = np.clip(wl @ h + bl, -20.0, 2.0)
-        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape, np.float32)).astype(np.float32)
+        return actor.sample(torch.as_tensor(o).unsqueeze(0))[0].squeeze(0).numpy()
     return act
 
 
 def actor_inference(task: str, hidden: int, seed: int, calls: int = 400) -> dict:
-    """Learner.act (torch, as the node acts) and a numpy forward of the same actor, warm and after a 5 ms
+    """Learner.act (numpy, as the node acts) and a torch forward of the same actor, warm and after a 5 ms
     sleep (a process woken for every step, as the agents are)."""
     one_thread()
     lr, _, obs_dim, _ = one_learner(1, task, hidden, seed)
     o = np.random.default_rng(0).standard_normal(obs_dim).astype(np.float32)
-    fast = numpy_actor(lr.actor)
     out = {}
-    for name, fn in (("torch", lr.act), ("numpy", fast)):
+    for name, fn in (("torch", torch_actor(lr.actor)), ("numpy", lr.act)):
         for _ in range(50):
             fn(o)
         t = now()
@@ -400,16 +392,17 @@ def _bare_main(n: int, variant: str, task: str, hidden: int, seed: int, exit_mod
         lr, cfg, obs_dim, act_dim = one_learner(n, task, hidden, seed)
         lr.act(np.zeros(obs_dim, np.float32))
         lr.update(batch)
+        held = [lr]
     else:
         import copy
 
         from agent_node.networks import GaussianActor, MLPCritic
         actor = GaussianActor(obs_dim, act_dim, hidden)
         critics = [MLPCritic(n, obs_dim, act_dim, hidden) for _ in range(3)]
-        targets = [copy.deepcopy(c) for c in critics]   # noqa: F841 - held, as the Learner holds them
+        held = [copy.deepcopy(c) for c in critics]      # target critics, held as the Learner holds them
         params = [p for m in (actor, *critics) for p in m.parameters()]
         moments = [(torch.zeros_like(p), torch.zeros_like(p)) for p in params]
-        obs, act = torch.as_tensor(batch["obs"]), torch.as_tensor(batch["act"])
+        obs = torch.as_tensor(batch["obs"])
         a, logp = actor.sample(obs)
         loss = sum(c(obs, a).mean() for c in critics) + logp.mean()
         loss.backward()
@@ -420,6 +413,7 @@ def _bare_main(n: int, variant: str, task: str, hidden: int, seed: int, exit_mod
                 p.sub_(1e-3 * (m / 0.1) / ((v / 0.001).sqrt() + 1e-8))
     rb = EpisodeReplay(cfg.buffer_size, EPISODE_LENGTH, n, obs_dim, act_dim)
     marks["agent_state_mb"] = proc_mem(os.getpid())["VmRSS"]
+    marks["objects_held"] = len(held)
     marks["torch_dynamo_imported"] = "torch._dynamo" in sys.modules
     marks["replay_nbytes_mb"] = rb.nbytes() / 2**20
     marks["seconds"] = time.perf_counter() - t0

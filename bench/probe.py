@@ -4,19 +4,15 @@
 run) puts an import hook in place that wraps, once their modules are loaded:
 
 * ``swarm_proto.messages.encode/decode``: the (episode, t) of every Step / Action encoded or decoded;
-* ``swarm_proto.session.Inbox.callback``: the arrival time of every ``step`` and ``action`` sample, taken in
+* ``swarm_proto.session.Inbox.push``: the arrival time of every ``step`` and ``action`` sample, taken in
   the Zenoh callback thread, i.e. when the message reached the process;
 * ``swarm_proto.session.open_session``: the session, so that ``put`` of steps, actions and rewards is timed;
 * ``AgentNode.act`` (actor inference), ``EnvServer.gather`` and the env's ``step``.
 
 With ``DPDAC_BENCH_LEVERS`` (comma list) it also applies, in the same way, the fixes the benchmark measures
-before anyone makes them in the system's code:
+before anyone makes them in the system's code (two earlier levers, direct Zenoh callbacks and a numpy
+actor for acting, were measured here and are now part of the system):
 
-* ``direct_callbacks``: every Zenoh callback (the Inbox's and the node's get handlers) runs in the Zenoh
-  thread that received the data (``zenoh.handlers.Callback(..., indirect=False)``) instead of a separate Python
-  thread per subscriber/queryable/get, which costs one more thread wake-up and GIL hand-off per message;
-* ``numpy_act``: ``Learner.act`` as a numpy forward pass of the same actor weights (refreshed after every
-  update, consensus load or checkpoint load);
 * ``local_topology``: ``AgentNode.neighbours`` computes G_k and the Metropolis weights locally from the pure
   ``topology.graph`` functions (what a prefetch of the topology answer during the episode would achieve).
 
@@ -87,24 +83,15 @@ class _Session:
 
 
 def _patch_session(mod) -> None:
-    direct = "direct_callbacks" in STATE["levers"]
-    if direct:
-        import zenoh
-        Callback = zenoh.handlers.Callback
-        if not getattr(Callback, "_bench_direct", False):
-            def direct_callback(callback, drop=None, *, indirect=True):
-                return Callback(callback, drop, indirect=False)
-            direct_callback._bench_direct = True
-            zenoh.handlers.Callback = direct_callback
     orig_open = mod.open_session
 
     def open_session(*args, **kw):
         return _Session(orig_open(*args, **kw))
     mod.open_session = open_session
-    orig_cb = mod.Inbox.callback
+    orig_push = mod.Inbox.push
 
-    def callback(self, tag):
-        cb = orig_cb(self, tag)
+    def push(self, tag):
+        cb = orig_push(self, tag)
         lst = REC.get(f"arr_{tag}")
         if lst is None:
             return cb
@@ -113,11 +100,7 @@ def _patch_session(mod) -> None:
             lst.append(now())
             cb(item)
         return timed
-
-    def direct_callback(self, tag):
-        import zenoh
-        return zenoh.handlers.Callback(callback(self, tag))   # indirect=False, patched above
-    mod.Inbox.callback = direct_callback if direct else callback
+    mod.Inbox.push = push
 
 
 def _patch_node(mod) -> None:
@@ -134,44 +117,8 @@ def _patch_node(mod) -> None:
         STATE["role"] = "central" if self.agent < 0 else f"agent_{self.agent}"
         return run_forever(self)
     cls.act, cls.run_forever = timed_act, timed_run
-    if "numpy_act" in STATE["levers"]:
-        _lever_numpy_act()
     if "local_topology" in STATE["levers"]:
         _lever_local_topology(mod)
-
-
-def _lever_numpy_act() -> None:
-    import numpy as np
-
-    from agent_node.learner import Learner
-    for name in ("update", "load_consensus_vectors", "load_state_dict"):
-        orig = getattr(Learner, name)
-
-        def bumped(self, *a, _orig=orig, **kw):
-            self._bench_np_version = getattr(self, "_bench_np_version", 0) + 1
-            return _orig(self, *a, **kw)
-        setattr(Learner, name, bumped)
-
-    def act(self, obs_i, deterministic=False):
-        version = getattr(self, "_bench_np_version", 0)
-        cache = getattr(self, "_bench_np_actor", None)
-        if cache is None or cache[0] != version:
-            a = self.actor
-            layers = [m for m in a.body if hasattr(m, "weight")]
-            weights = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in layers]
-            heads = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in (a.mean, a.log_std)]
-            rng = cache[2] if cache else np.random.default_rng(1000 + self.agent)
-            cache = self._bench_np_actor = (version, (weights, heads), rng)
-        (weights, ((wm, bm), (wl, bl))), rng = cache[1], cache[2]
-        h = np.asarray(obs_i, np.float32)
-        for w, b in weights:
-            h = np.maximum(w @ h + b, 0.0)
-        mean = wm @ h + bm
-        if deterministic:
-            return np.tanh(mean).astype(np.float32)
-        log_std = np.clip(wl @ h + bl, -20.0, 2.0)
-        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape, np.float32)).astype(np.float32)
-    Learner.act = act
 
 
 def _lever_local_topology(mod) -> None:
@@ -258,7 +205,7 @@ def install(folder: str | None, levers: str | None = None, config: str | None = 
     if any(isinstance(f, _Finder) for f in sys.meta_path):
         return
     lever_set = set(filter(None, (levers if levers is not None else os.environ.get("DPDAC_BENCH_LEVERS", "")).split(",")))
-    unknown = lever_set - {"direct_callbacks", "numpy_act", "local_topology"}
+    unknown = lever_set - {"local_topology"}
     if unknown:
         raise ValueError(f"unknown levers {sorted(unknown)}")
     STATE.update(folder=folder, levers=lever_set, config=config)

@@ -21,14 +21,13 @@ then the issue's targets with PASS/MISS and the 20,000-episode N = 10 extrapolat
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 import traceback
 from pathlib import Path
 
 from bench import common
-from bench.common import cores, loadavg, machine, med, ratio
+from bench.common import cores, loadavg, machine, ratio
 
 TARGETS = {
     "iteration_vs_single_process": 1.0,
@@ -558,11 +557,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="measure the candidate fixes (bench/probe.py levers) at --levers-n (full runs only)")
     ap.add_argument("--levers-n", type=int, nargs="+", default=[10])
     ap.add_argument("--lever-sets", nargs="+",
-                    default=["direct_callbacks", "numpy_act", "shm_off", "direct_callbacks,numpy_act,local_topology"],
+                    default=["shm_off", "local_topology", "shm_off,local_topology"],
                     help="lever sets for distributed runs: bench/probe.py levers, and shm_off (--shared-memory false)")
     ap.add_argument("--lever-train-episodes", type=int, default=12)
     ap.add_argument("--round-lever-sets", nargs="+",
-                    default=["direct_callbacks", "local_topology", "direct_callbacks,local_topology", "shm_off"])
+                    default=["local_topology", "shm_off"])
     ap.add_argument("--max-load", type=float, default=None,
                     help="wait until the 1-minute load is at most this (default 1.5 full, off quick; 0: never wait)")
     ap.add_argument("--max-wait", type=float, default=1200.0, help="longest wait for a quiet machine (s)")

@@ -30,7 +30,7 @@ from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Reward, Step,
                                   check_shape, decode, encode)
-from swarm_proto.session import BLOCK, DROP, Deadline, Inbox, NetConfig, open_session
+from swarm_proto.session import BLOCK, DROP, Deadline, Inbox, NetConfig, exit_process, open_session
 
 log = logging.getLogger("env")
 # Per-step messages (observations, rewards) may be dropped when one agent's link is congested: the step clock must
@@ -378,4 +378,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

@@ -35,8 +35,9 @@ class NetConfig:
         "help": "extra endpoints to connect to (e.g. other agents on other hosts, for reconnection)"})
     lease_ms: int = field(default=4000, metadata={"help": "Zenoh link lease; a frozen peer is noticed after ~1 lease"})
     multicast: bool = field(default=False, metadata={"help": "enable multicast scouting"})
-    shared_memory: bool = field(default=True, metadata={
-        "help": "Zenoh shared memory between processes on one host (turn off across network namespaces)"})
+    shared_memory: bool = field(default=False, metadata={
+        "help": "Zenoh shared memory between processes on one host (off by default: no measurable speed-up here, "
+                "and every peer's 16 MiB pool counts in each agent's RSS; never across network namespaces)"})
     zenoh_config: str = field(default="", metadata={
         "help": "a Zenoh JSON5 config file whose settings win; '{name}' in the path becomes the process's name "
                 "(env_server, topology, agent_3, central), e.g. for per-agent certificates"})
@@ -123,10 +124,17 @@ class Inbox:
     def __init__(self) -> None:
         self._q: queue.Queue = queue.Queue()
 
-    def callback(self, tag: str):
+    def push(self, tag: str):
+        """A plain function that enqueues ``(tag, item)``."""
         def _cb(item: Any) -> None:
             self._q.put((tag, item))
         return _cb
+
+    def callback(self, tag: str) -> zenoh.handlers.Callback:
+        """A Zenoh handler that enqueues ``(tag, item)``, run directly on the Zenoh thread that received the
+        sample (``indirect=False``: no hand-over to a separate Python thread, which cost a thread wake-up per
+        message; safe because the callback only enqueues)."""
+        return zenoh.handlers.Callback(self.push(tag), indirect=False)
 
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
         try:
@@ -148,3 +156,19 @@ class Deadline:
 
 BLOCK = zenoh.CongestionControl.BLOCK
 DROP = zenoh.CongestionControl.DROP
+
+
+def exit_process(status: int) -> None:
+    """End a process main quickly once its sessions are closed and its files written: flush, shut logging down,
+    and ``os._exit``. Interpreter finalization of torch and Zenoh costs ~0.5 s of CPU per process, which at
+    N = 10 on two cores delays the swarm's exit by seconds."""
+    import logging
+    import os
+    import sys
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    logging.shutdown()
+    os._exit(status)

@@ -17,7 +17,7 @@ import numpy as np
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import Control, Neighbours, ProtocolError, RejectCounter, decode, encode
-from swarm_proto.session import Inbox, NetConfig, open_session
+from swarm_proto.session import Inbox, NetConfig, exit_process, open_session
 from topology.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
 
 log = logging.getLogger("topology")
@@ -117,4 +117,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

@@ -246,3 +246,44 @@ def test_learner_without_safety_has_no_dual_variable():
     assert learner.lam == 0.0
     assert "loss_dual" not in stats and "loss_critic_c" not in stats
     assert set(learner.consensus_vectors()) == {"critic_r", "actor"}
+
+
+# --- acting: the numpy forward pass is the torch actor's, and follows every change of θ --------------------
+def _torch_mean_action(learner, obs):
+    with torch.no_grad():
+        return learner.actor.deterministic(torch.as_tensor(obs).unsqueeze(0)).squeeze(0).numpy()
+
+
+def test_numpy_policy_matches_torch_actor_and_follows_updates_consensus_and_checkpoints():
+    learner, other = _learner(), _learner()
+    obs = np.array([0.3, -1.2, 0.7], np.float32)
+    np.testing.assert_allclose(learner.act(obs, deterministic=True), _torch_mean_action(learner, obs), atol=1e-6)
+    before = learner.act(obs, deterministic=True)
+    learner.update(_batch(cost=1.0))                                   # an optimizer step moves θ in place
+    after = learner.act(obs, deterministic=True)
+    assert np.abs(after - before).max() > 1e-6
+    np.testing.assert_allclose(after, _torch_mean_action(learner, obs), atol=1e-6)
+    theta = other.consensus_vectors()["actor"] * 0.5                    # a consensus step loads a new θ
+    vectors = {**learner.consensus_vectors(), "actor": theta}
+    learner.load_consensus_vectors(vectors)
+    np.testing.assert_allclose(learner.consensus_vectors()["actor"], theta)
+    np.testing.assert_allclose(learner.act(obs, deterministic=True), _torch_mean_action(learner, obs), atol=1e-6)
+    learner.load_state_dict(other.state_dict())                         # a checkpoint load replaces θ
+    np.testing.assert_allclose(learner.act(obs, deterministic=True), other.act(obs, deterministic=True), atol=1e-6)
+    critic = learner.consensus_vectors()["critic_r"].copy()
+    with pytest.raises(ValueError, match="actor: vector of 2 values"):
+        learner.load_consensus_vectors({**vectors, "critic_r": critic + 1, "actor": np.zeros(2, np.float32)})
+    np.testing.assert_array_equal(learner.consensus_vectors()["critic_r"], critic)   # nothing half-written
+
+
+def test_numpy_policy_samples_the_squashed_gaussian_of_the_torch_actor():
+    learner = _learner()
+    obs = np.array([0.3, -1.2, 0.7], np.float32)
+    with torch.no_grad():
+        mean, log_std = learner.actor(torch.as_tensor(obs).unsqueeze(0))
+    u = np.arctanh(np.clip(np.stack([learner.act(obs) for _ in range(4000)]), -0.999999, 0.999999))
+    assert np.all(np.abs(u) > 0) and u.shape == (4000, 2)
+    # the pre-tanh sample is N(mean, std): its moments within 5 standard errors of 4000 draws
+    std = log_std.exp().squeeze(0).numpy()
+    np.testing.assert_allclose(u.mean(0), mean.squeeze(0).numpy(), atol=5 * std.max() / np.sqrt(4000))
+    np.testing.assert_allclose(u.std(0), std, rtol=0.08)
