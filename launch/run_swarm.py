@@ -4,8 +4,9 @@
 
 The launcher never trains. It writes RUN_DIR/config.json (every resolved setting), starts each role as its
 own OS process (logs in RUN_DIR/logs/), shows progress, and when the run ends writes RUN_DIR/curves.png from
-the env server's RUN_DIR/metrics.csv. Ctrl-C or any child's failure stops every child; the exit status is
-0 only when every process finished cleanly.
+the env server's RUN_DIR/metrics.csv. With tensorboard installed it also mirrors the CSV files into
+RUN_DIR/tensorboard/ while the run goes (``launch/tensorboard_log.py``). Ctrl-C or any child's failure stops
+every child; the exit status is 0 only when every process finished cleanly.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ from agent_node.config import LearnerConfig  # noqa: E402
 from env_server.server import EnvConfig, count_rows  # noqa: E402
 from launch.faults import Fault, FaultKind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
+from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
 from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
 from swarm_proto.session import NetConfig  # noqa: E402
 from topology.service import TopologyConfig  # noqa: E402
@@ -288,8 +290,11 @@ def main(argv: list[str] | None = None) -> int:
     started = time.monotonic()
     swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized)
     injector = FaultInjector(swarm, args.faults, out)
+    board = TensorBoardMirror(out)
+    if not board.enabled:
+        log.info("tensorboard is not installed: no event files, the CSV files only (pip install tensorboard)")
     status = 0
-    last_print = 0.0
+    last_print = last_board = 0.0
     try:
         while True:
             bad = swarm.failed()
@@ -319,12 +324,16 @@ def main(argv: list[str] | None = None) -> int:
                 if line:
                     log.info(line)
                 last_print = time.monotonic()
+            if board.enabled and time.monotonic() - last_board > 5.0:
+                board.poll()
+                last_board = time.monotonic()
             time.sleep(0.1)
     except KeyboardInterrupt:
         log.warning("interrupted: stopping every process")
         status = 130
     finally:
         swarm.stop()
+        board.close()
     if status == 0:
         bad = swarm.failed()
         if bad:
@@ -338,8 +347,9 @@ def main(argv: list[str] | None = None) -> int:
         plot = plot_run(metrics, out / "curves.png", threshold,
                         title=f"{sections['learner'].algo} on {run.task}, N={run.n_agents}, seed {run.seed}")
         line = progress_line(metrics, run.episodes, started)
-        log.info("%s\nmetrics: %s\nplot:    %s\nlogs:    %s\nwall time %.1f s", line or "", metrics, plot,
-                 out / "logs", wall)
+        board_text = f"\ntensorboard --logdir {board.root}" if board.enabled else ""
+        log.info("%s\nmetrics: %s\nplot:    %s\nlogs:    %s%s\nwall time %.1f s", line or "", metrics, plot,
+                 out / "logs", board_text, wall)
     return status
 
 

@@ -20,6 +20,21 @@ def round_neighbours(cfg: dict, round_k: int) -> list[set[int]]:
     return [set(np.flatnonzero(adj[i]).tolist()) for i in range(run_cfg["n_agents"])]
 
 
+def tensorboard_mirror_matches_csv(out, metrics) -> None:
+    """The launcher's TensorBoard event files hold every episode of the CSV files once (when installed)."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    acc = EventAccumulator(str(out / "tensorboard" / "swarm"), size_guidance={"scalars": 0})
+    acc.Reload()
+    team = [(e.step, e.value) for e in acc.Scalars("team_return")]
+    assert [s for s, _ in team] == [int(r["episode"]) for r in metrics]
+    np.testing.assert_allclose([v for _, v in team], [float(r["team_return"]) for r in metrics], rtol=1e-6)
+    for i in range(3):
+        acc = EventAccumulator(str(out / "tensorboard" / f"agent_{i}"), size_guidance={"scalars": 0})
+        acc.Reload()
+        assert [e.step for e in acc.Scalars("lambda")] == list(range(len(metrics)))
+
+
 def test_twenty_episodes_run_as_five_processes(tmp_path):
     out = tmp_path / "run"
     rc = run(out, "--agents", "3", "--episodes", "20", "--seed", "3", *FAST)
@@ -51,6 +66,8 @@ def test_twenty_episodes_run_as_five_processes(tmp_path):
             assert id_list(r["sent_to"]) <= expected
             assert id_list(r["received_from"]) == expected, f"lost a link on loopback: agent {i} round {k}"
         assert int(agent_rows[-1]["rejected_not_neighbour"]) == 0
+
+    tensorboard_mirror_matches_csv(out, metrics)
 
     env = json.loads((out / "env_server.json").read_text())
     assert set(env["received"]) <= {"action", "ready", "spec", "alive"}

@@ -1,0 +1,146 @@
+"""TensorBoard event files mirroring a run's CSV files, when the ``tensorboard`` package is installed.
+
+The CSV files stay the record; the event files are a view of them for people who like TensorBoard.
+``launch/run_swarm.py`` keeps the mirror up to date while it runs (every few seconds it appends the CSV rows
+written since its last look), so ``tensorboard --logdir RUN_DIR/tensorboard`` shows a run as it trains.
+The agents and the env server never import TensorBoard: only the launcher does.
+
+    RUN_DIR/tensorboard/swarm/      every numeric column of metrics.csv (team return and cost, λ and α per
+                                    agent, losses, disagreement, timings), step = episode
+    RUN_DIR/tensorboard/agent_<i>/  every numeric column of agent_<i>.csv (λ, α, losses, entropy, counters)
+    RUN_DIR/tensorboard/central/    central.csv of MASAC / MASAC-Lag
+
+The same tag in different folders (``lambda`` in ``agent_0`` and ``agent_1``) is drawn as one chart with a
+line per agent. Each mirror is rebuilt from the CSVs when it starts (a resumed run rewrites it), so the event
+files never hold an episode twice. Without tensorboard installed the mirror does nothing and says so once.
+
+    python launch/tensorboard_log.py RUN_DIR [RUN_DIR ...]     # (re)write the event files of finished runs
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import logging
+import math
+import shutil
+import sys
+from pathlib import Path
+
+log = logging.getLogger("tensorboard_log")
+
+SOURCES = ("metrics.csv", "agent_*.csv", "central.csv")
+
+
+def available() -> bool:
+    return importlib.util.find_spec("tensorboard") is not None
+
+
+def _number(text: str) -> float | None:
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+class _Tail:
+    """The complete lines appended to one CSV file since the last read (a line still being written waits)."""
+
+    def __init__(self, path: Path):
+        self.path, self.offset, self.header = path, 0, None
+        self.rest = b""
+
+    def rows(self) -> list[dict[str, str]]:
+        try:
+            with open(self.path, "rb") as f:
+                f.seek(self.offset)
+                data = f.read()
+        except FileNotFoundError:
+            return []
+        self.offset += len(data)
+        data = self.rest + data
+        *lines, self.rest = data.split(b"\n")
+        out = []
+        for raw in lines:
+            cells = raw.decode("utf-8", "replace").rstrip("\r").split(",")
+            if self.header is None:
+                self.header = cells
+            elif len(cells) == len(self.header):
+                out.append(dict(zip(self.header, cells)))
+        return out
+
+
+class TensorBoardMirror:
+    """Appends a run folder's new CSV rows to its event files on every ``poll()``; ``close()`` at the end."""
+
+    def __init__(self, run_dir: Path, *, enabled: bool | None = None):
+        self.run_dir = Path(run_dir)
+        self.root = self.run_dir / "tensorboard"
+        self.enabled = available() if enabled is None else enabled
+        self.tails: dict[str, _Tail] = {}
+        self.writers: dict[str, object] = {}
+        self.scalars = 0
+        if self.enabled:
+            shutil.rmtree(self.root, ignore_errors=True)     # a mirror of the CSVs, rebuilt from them
+
+    def _writer(self, name: str):
+        if name not in self.writers:
+            from torch.utils.tensorboard import SummaryWriter
+            self.writers[name] = SummaryWriter(log_dir=str(self.root / name), flush_secs=10)
+        return self.writers[name]
+
+    def poll(self) -> int:
+        """Mirror every complete row written since the last call; the number of scalars written."""
+        if not self.enabled:
+            return 0
+        for pattern in SOURCES:
+            for path in sorted(self.run_dir.glob(pattern)):
+                self.tails.setdefault(path.name, _Tail(path))
+        written = 0
+        for file_name, tail in self.tails.items():
+            rows = tail.rows()
+            if not rows:
+                continue
+            writer = self._writer("swarm" if file_name == "metrics.csv" else file_name.removesuffix(".csv"))
+            for row in rows:
+                step = _number(row.get("episode", ""))
+                if step is None:
+                    continue
+                for column, text in row.items():
+                    value = _number(text) if column != "episode" else None
+                    if value is not None:
+                        writer.add_scalar(column, value, int(step))
+                        written += 1
+        self.scalars += written
+        return written
+
+    def close(self) -> None:
+        if self.enabled:
+            self.poll()
+        for writer in self.writers.values():
+            writer.close()
+        self.writers.clear()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="tensorboard_log", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    args = parser.parse_args(argv)
+    if not available():
+        print("tensorboard_log: the tensorboard package is not installed (pip install tensorboard)", file=sys.stderr)
+        return 2
+    status = 0
+    for run_dir in args.run_dirs:
+        if not (run_dir / "metrics.csv").is_file() and not any(run_dir.glob("agent_*.csv")):
+            print(f"tensorboard_log: {run_dir}: no metrics.csv or agent_*.csv there", file=sys.stderr)
+            status = 2
+            continue
+        mirror = TensorBoardMirror(run_dir, enabled=True)
+        mirror.close()
+        print(f"{run_dir / 'tensorboard'}: {mirror.scalars} scalars from {len(mirror.tails)} CSV files")
+    return status
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
