@@ -12,9 +12,9 @@ fig1   Figure 1: DPDAC-ER, DPDAC, MASAC-Lag, DAC-ER, MASAC on Aggregation, Swapp
 fig4   Figure 4: one episode of DPDAC-ER (first seed) per task, as GIFs and a PNG of the three last frames
 fig5   Figure 5 (J.3): DPDAC-ER with sparse (random, 18 of 45 links), all-to-all and no communication
 fig6   Figure 6 (J.4): DPDAC-ER with b̄ = 0, 5, 10 on Swapping and b̄ = 0, 2, 5 on Formation
-fig7   Figure 7 (J.5): Formation with N = 5: DPDAC-ER, MASAC-Lag, DPDAC-ER-L (MLP critics on (o_i, a_i);
-       sparse and no communication). The paper also hides the agents' mean position from the observation;
-       our Formation task has no such option yet, so these runs keep the full observation.
+fig7   Figure 7 (J.5): Formation with N = 5 in the local observation setting (no agent observes the
+       agents' mean position: ``local_observation=true``): DPDAC-ER, MASAC-Lag, DPDAC-ER-L (MLP critics on
+       (o_i, a_i); sparse and no communication)
 fig8   Figure 8 (J.6): DAC-ER on the shaped reward r - w c with w = 1, 5, 10 (the paper names only w = 10;
        1 and 5 are our choice), with DPDAC-ER, on Aggregation, Swapping, Formation
 fig9   Figure 9 (J.6): DPDAC-ER and DPDAC on Formation-3D
@@ -81,8 +81,11 @@ def grid_fig6(seeds, out, sets, config_dir):
 
 
 def grid_fig7(seeds, out, sets, config_dir):
-    local = {"N": 5, "critic": "mlp"}   # J.5: MLP critics on the agent's own (o_i, a_i)
-    specs = [("formation", "dpdac-er", {"N": 5}), ("formation", "masac-lag", {"N": 5}),
+    # J.5: Formation with N = 5 where no agent observes the agents' mean position; DPDAC-ER-L's critics are
+    # MLPs on the agent's own (o_i, a_i). DPDAC-ER and MASAC-Lag use the global state in their critics.
+    task = {"N": 5, "task_kwargs": "local_observation=true"}
+    local = {**task, "critic": "mlp"}
+    specs = [("formation", "dpdac-er", task), ("formation", "masac-lag", task),
              ("formation", "dpdac-er-local", local), ("formation", "dpdac-er-local", {**local, "graph": "none"})]
     return _entries(specs, seeds, out, sets, config_dir)
 

@@ -8,7 +8,9 @@ action (per agent)     Box(-1, 1, (d,), float32)
 observation            4d + d + d + d + 1 floats = 15 (2D) / 22 (3D), in this order:
                        own velocity (d), own position (d), relative positions p_j - p_i of the
                        4 nearest other agents sorted by distance (4d), landmark - centroid (d),
-                       ||landmark - centroid|| (1)
+                       ||landmark - centroid|| (1); with ``local_observation=True`` (appendix
+                       J.5: no agent knows the agents' mean position) the last two are
+                       landmark - p_i (d) and ||landmark - p_i|| (1)
 state                  positions (N*d), velocities (N*d), landmark (d): 2Nd + d floats
 start                  p_i ~ U[-0.9, 0.9]^d i.i.d., v_i = 0, landmark ~ U[-0.45, 0.45]^d
 reward (shared)        r = -sum_i ||p_i - q_sigma(i)|| - #{ordered pairs (i, j), i != j,
@@ -79,18 +81,26 @@ def formation_reward_and_cost(positions_ND: np.ndarray, landmark_D: np.ndarray) 
 
 
 def formation_observations(
-    positions_ND: np.ndarray, velocities_ND: np.ndarray, landmark_D: np.ndarray
+    positions_ND: np.ndarray, velocities_ND: np.ndarray, landmark_D: np.ndarray, local: bool = False
 ) -> np.ndarray:
-    """Observations of all agents, shape (N, 7d + 1)."""
+    """Observations of all agents, shape (N, 7d + 1).
+
+    ``local`` (the local observation setting of appendix J.5): the agents' mean position is not available to
+    any agent, so the last d + 1 entries become the agent's own landmark - p_i and ||landmark - p_i||
+    instead of landmark - centroid and its norm. The shape and every other entry are the same."""
     n_agents = positions_ND.shape[0]
-    landmark_offset_D = landmark_D - positions_ND.mean(axis=0)
-    shared = np.concatenate([landmark_offset_D, [np.linalg.norm(landmark_offset_D)]])
+    if local:
+        offsets_ND = landmark_D - positions_ND
+    else:
+        offsets_ND = np.broadcast_to(landmark_D - positions_ND.mean(axis=0), positions_ND.shape)
+    norms_N1 = np.linalg.norm(offsets_ND, axis=1, keepdims=True)
     return np.concatenate(
         [
             velocities_ND,
             positions_ND,
             nearest_offsets(positions_ND, N_NEIGHBOURS),
-            np.broadcast_to(shared, (n_agents, shared.size)),
+            offsets_ND,
+            norms_N1,
         ],
         axis=1,
     )
@@ -108,7 +118,11 @@ class FormationEnv(ParticleTaskEnv):
         dim: int = 2,
         max_cycles: int = DEFAULT_MAX_CYCLES,
         render_mode: str | None = None,
+        local_observation: bool = False,
     ) -> None:
+        if not isinstance(local_observation, bool):
+            raise ValueError(f"local_observation must be true or false, not {local_observation!r}")
+        self.local_observation = local_observation
         super().__init__(
             n_agents,
             dim,
@@ -127,7 +141,8 @@ class FormationEnv(ParticleTaskEnv):
         self.landmark = rng.uniform(-LANDMARK_START_HALF_WIDTH, LANDMARK_START_HALF_WIDTH, self.dim)
 
     def _observations(self) -> np.ndarray:
-        return formation_observations(self.world.positions, self.world.velocities, self.landmark)
+        return formation_observations(self.world.positions, self.world.velocities, self.landmark,
+                                      local=self.local_observation)
 
     def _rewards_and_costs(self) -> tuple[np.ndarray, np.ndarray]:
         reward, cost = formation_reward_and_cost(self.world.positions, self.landmark)

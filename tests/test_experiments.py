@@ -158,6 +158,7 @@ def test_figure_grids_share_runs_and_hold_the_paper_settings(tmp_path):
         ("swapping", 10.0)]
     fig7 = figures.grid_fig7(seeds, tmp_path, [], None)
     assert {e.config["N"] for e in fig7} == {5} and not ({e.run_dir for e in fig7} & dirs)
+    assert {e.config["task_kwargs"] for e in fig7} == {"local_observation=true"}
     assert {(e.algo, e.config["critic"], e.config["graph"]) for e in fig7 if e.algo == "dpdac-er-local"} == {
         ("dpdac-er-local", "mlp", "random"), ("dpdac-er-local", "mlp", "none")}
     fig8 = figures.grid_fig8(seeds, tmp_path, [], None)

@@ -14,21 +14,26 @@ ACTION_DIM = {"aggregation": 2, "swapping": 2, "formation": 2, "formation3d": 3}
 OBS_DIM = {"aggregation": 13, "swapping": 18, "formation": 15, "formation3d": 22}
 
 
+# every task, plus Formation in the local observation setting (appendix J.5)
+VARIANTS = [(name, {}) for name in TASK_NAMES] + [("formation", {"local_observation": True})]
+VARIANT_IDS = [name + ("-local" if kw else "") for name, kw in VARIANTS]
+
+
 def random_actions(env):
     return {agent: env.action_space(agent).sample() for agent in env.agents}
 
 
-@pytest.mark.parametrize("name", TASK_NAMES)
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS, ids=VARIANT_IDS)
 @pytest.mark.parametrize("n_agents", [2, 4, 10])
-def test_parallel_api(name, n_agents):
+def test_parallel_api(name, kwargs, n_agents):
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # PettingZoo reports contract slips as warnings
-        parallel_api_test(make_env(name, n_agents), num_cycles=40)
+        parallel_api_test(make_env(name, n_agents, **kwargs), num_cycles=40)
 
 
-@pytest.mark.parametrize("name", TASK_NAMES)
-def test_parallel_seed(name):
-    parallel_seed_test(lambda: make_env(name))
+@pytest.mark.parametrize(("name", "kwargs"), VARIANTS, ids=VARIANT_IDS)
+def test_parallel_seed(name, kwargs):
+    parallel_seed_test(lambda: make_env(name, **kwargs))
 
 
 @pytest.mark.parametrize("name", PARTICLE_TASKS)

@@ -179,6 +179,13 @@ def test_formation_observation_layout_and_start_distribution():
     assert obs.shape == (2, 15)
     # own vel, own pos, nearest (1, 0) then 3 zero slots, landmark - centroid (0, 3), norm 3
     np.testing.assert_allclose(obs[0], [0.5, -0.5, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0, 3, 3])
+    # local observation (J.5): landmark - own position instead of landmark - centroid
+    local = formation_observations(positions, velocities, np.array([0.5, 3.0]), local=True)
+    np.testing.assert_allclose(local[:, :12], obs[:, :12])
+    np.testing.assert_allclose(local[0, 12:], [0.5, 3.0, np.hypot(0.5, 3.0)])
+    np.testing.assert_allclose(local[1, 12:], [-0.5, 3.0, np.hypot(0.5, 3.0)])
+    with pytest.raises(ValueError, match="local_observation must be true or false"):
+        make_env("formation", 3, local_observation="yes")
     env = make_env("formation3d", 50)
     env.reset(seed=2)
     assert np.all(np.abs(env.world.positions) <= 0.9) and np.all(np.abs(env.landmark) <= 0.45)

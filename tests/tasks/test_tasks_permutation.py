@@ -35,13 +35,14 @@ def draw_state_and_actions(data, env):
     return snapshot, actions
 
 
-@pytest.mark.parametrize("name", TASK_NAMES)
+@pytest.mark.parametrize(("name", "kwargs"), [(name, {}) for name in TASK_NAMES] + [("formation", {"local_observation": True})],
+                         ids=[*TASK_NAMES, "formation-local"])
 @settings(max_examples=40, deadline=None)
 @given(n_agents=st.sampled_from([2, 4, 6, 7]), data=st.data())
-def test_permutation_preserving(name, n_agents, data):
+def test_permutation_preserving(name, kwargs, n_agents, data):
     if name == "toy" and n_agents % 2:
         n_agents += 1
-    env, permuted_env = make_env(name, n_agents), make_env(name, n_agents)
+    env, permuted_env = make_env(name, n_agents, **kwargs), make_env(name, n_agents, **kwargs)
     env.reset(seed=0)
     permuted_env.reset(seed=0)
     snapshot, actions = draw_state_and_actions(data, env)
