@@ -1,0 +1,286 @@
+"""Publish experiment results in the repository (``results/``), and regenerate their tables and plots.
+
+Two steps. ``collect`` copies, from run folders, what a reader needs and git can hold: ``metrics.csv`` (per
+episode: team return and cost, λ and α per agent, losses, disagreement, timings), ``config.json`` (every
+resolved setting) and ``experiment.json`` (the grid's entry: the config in the paper's names and the exact
+run_swarm flags), plus ``run_info.json`` (episodes done, the wall time of each launcher attempt read from
+run_swarm.log, the machine). Checkpoints, replay buffers and logs stay behind.
+
+    python launch/publish_results.py collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
+
+``report`` reads only the committed files and rewrites, in ``results/``:
+
+    fig1.png        Figure 1 style: per task a cost panel (threshold dashed) above a return panel, one line per
+                    algorithm, mean ± std over seeds (launch/experiment_plots.py)
+    fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv, launch/toy_study.py)
+    summary.json    the numbers of the tables below
+    README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1``,
+                    ``toy``): per task and algorithm the final return and final cost (mean over the last 10% of
+                    the episodes each run did, then mean ± std over seeds), the threshold b̄, and whether the
+                    constraint holds; the prose around the blocks is left as it is
+
+    python launch/publish_results.py report results
+
+"Holds" means the mean over seeds of the final cost is at most b̄, strictly (the margin cost − b̄ is printed
+next to it); the table also counts the seeds whose own final cost is at most b̄. A run that has not done all its episodes is reported with the episodes it did.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:  # run as a script from a source checkout
+    sys.path.insert(0, str(ROOT))
+
+from launch.experiment_plots import ALGO_NAMES, TASK_NAMES, find_runs, plot_figure1  # noqa: E402
+from launch.plots import read_metrics  # noqa: E402
+
+RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
+TAIL_FRACTION = 0.1
+TOY_VARIANTS = ("dpdac", "centralized", "unconstrained")
+TOY_NAMES = {"dpdac": "DPDAC (decentralized, linear)", "centralized": "DPDAC, centralized",
+             "unconstrained": "unconstrained (Hu et al.)"}
+ALGO_ORDER = ("dpdac-er", "dpdac", "masac-lag", "dac-er", "masac")
+TASK_ORDER = ("aggregation", "swapping", "formation", "formation3d")
+WALL_RE = re.compile(r"^wall time ([0-9.]+) s$", re.M)
+
+
+class PublishError(ValueError):
+    """A results folder that cannot be collected or reported; the message says which file and why."""
+
+
+# --- collect -----------------------------------------------------------------------------------------------------
+def machine() -> dict:
+    model = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": model, "cores": len(os.sched_getaffinity(0))}
+
+
+def run_info(run_dir: Path) -> dict:
+    metrics = read_metrics(run_dir / "metrics.csv")
+    log = run_dir / "run_swarm.log"
+    walls = [float(w) for w in WALL_RE.findall(log.read_text())] if log.exists() else []
+    exp = json.loads((run_dir / "experiment.json").read_text())
+    return {"episodes_done": int(len(metrics.get("episode", []))), "episodes_planned": int(exp["config"]["M"]),
+            "attempt_wall_s": walls, "wall_s": float(sum(walls)),
+            "episode_s_sum": float(np.sum(metrics["episode_s"])) if "episode_s" in metrics else None,
+            "machine": machine()}
+
+
+def collect(sources: list[Path], out: Path, say=print) -> list[Path]:
+    """Copy every run folder (one with metrics.csv and experiment.json) below ``sources`` into ``out``, keeping
+    the <task>/<label>/seed<k> layout relative to its grid folder. Returns the folders written."""
+    written = []
+    for source in sources:
+        source = Path(source)
+        if not source.exists():
+            raise PublishError(f"{source}: no such folder")
+        for metrics in sorted(source.rglob("metrics.csv")):
+            run_dir = metrics.parent
+            if not (run_dir / "experiment.json").exists():
+                say(f"skipped {run_dir}: no experiment.json (not a run_experiment run folder)")
+                continue
+            exp = json.loads((run_dir / "experiment.json").read_text())
+            dest = out / exp["task"] / exp["label"] / f"seed{exp['seed']}"
+            dest.mkdir(parents=True, exist_ok=True)
+            for name in RUN_FILES:
+                if (run_dir / name).exists():
+                    shutil.copy2(run_dir / name, dest / name)
+            info = run_info(run_dir)
+            (dest / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
+            say(f"{dest}: {info['episodes_done']}/{info['episodes_planned']} episodes, "
+                f"{info['wall_s'] / 3600:.2f} h of launcher wall time")
+            written.append(dest)
+    if not written:
+        raise PublishError(f"no run folders (metrics.csv + experiment.json) below {', '.join(map(str, sources))}")
+    return written
+
+
+# --- report ------------------------------------------------------------------------------------------------------
+def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
+    k = max(1, int(round(fraction * len(values))))
+    return float(np.mean(values[-k:]))
+
+
+def fig1_rows(folder: Path) -> list[dict]:
+    runs = [r for r in find_runs([folder]) if len(r.metrics.get("episode", []))]
+    groups: dict[tuple[str, str], list] = {}
+    for r in runs:
+        groups.setdefault((r.task, r.label), []).append(r)
+
+    def order(key):
+        task, label = key
+        algo = label.split("+")[0]
+        return (TASK_ORDER.index(task) if task in TASK_ORDER else 99,
+                ALGO_ORDER.index(algo) if algo in ALGO_ORDER else 99, label)
+
+    rows = []
+    for task, label in sorted(groups, key=order):
+        rs = sorted(groups[(task, label)], key=lambda r: r.seed)
+        ret = np.array([tail_mean(r.metrics["team_return"]) for r in rs])
+        cost = np.array([tail_mean(r.metrics["team_cost"]) for r in rs])
+        threshold = rs[0].threshold
+        infos = [json.loads((r.path / "run_info.json").read_text()) if (r.path / "run_info.json").exists() else {}
+                 for r in rs]
+        rows.append({
+            "task": task, "label": label, "algo": rs[0].algo, "seeds": [r.seed for r in rs],
+            "episodes": [int(len(r.metrics["episode"])) for r in rs],
+            "episodes_planned": [i.get("episodes_planned") for i in infos],
+            "final_return_mean": float(ret.mean()), "final_return_std": float(ret.std()),
+            "final_cost_mean": float(cost.mean()), "final_cost_std": float(cost.std()),
+            "final_return_per_seed": ret.tolist(), "final_cost_per_seed": cost.tolist(),
+            "cost_threshold": threshold,
+            "holds": None if threshold is None else bool(cost.mean() <= threshold),
+            "seeds_within": None if threshold is None else int(np.sum(cost <= threshold)),
+            "wall_h": [round(i["wall_s"] / 3600, 3) if i.get("wall_s") else None for i in infos],
+        })
+    return rows
+
+
+def fig1_markdown(rows: list[dict]) -> str:
+    lines = ["| task | algorithm | seeds | episodes | final return | final cost | b̄ | cost − b̄ | constraint holds | "
+             "seeds within b̄ | wall time per run (h) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        done = sorted(set(r["episodes"]))
+        planned = sorted({p for p in r["episodes_planned"] if p})
+        episodes = "/".join(map(str, done)) + (f" of {'/'.join(map(str, planned))}" if planned and planned != done
+                                               else "")
+        holds = "n/a" if r["holds"] is None else ("yes" if r["holds"] else "**no**")
+        walls = ", ".join(f"{w:.2f}" for w in r["wall_h"] if w is not None) or "n/a"
+        name = ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
+        within = "n/a" if r["seeds_within"] is None else f"{r['seeds_within']}/{len(r['seeds'])}"
+        threshold = "n/a" if r["cost_threshold"] is None else format(r["cost_threshold"], "g")
+        margin = "n/a" if r["cost_threshold"] is None else f"{r['final_cost_mean'] - r['cost_threshold']:+.3f}"
+        lines.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {len(r['seeds'])} | {episodes} | "
+                     f"{r['final_return_mean']:.2f} ± {r['final_return_std']:.2f} | "
+                     f"{r['final_cost_mean']:.3f} ± {r['final_cost_std']:.3f} | "
+                     f"{threshold} | {margin} | {holds} | {within} | {walls} |")
+    return "\n".join(lines) + "\n"
+
+
+def load_toy(folder: Path) -> tuple[dict, dict[str, list[dict]]]:
+    from launch.toy_study import COLUMNS
+    summary = json.loads((folder / "summary.json").read_text())
+    runs: dict[str, list[dict]] = {}
+    for variant in TOY_VARIANTS:
+        for seed in summary["seeds"]:
+            path = folder / f"{variant}_seed{seed}.csv"
+            if not path.exists():
+                continue
+            m = read_metrics(path)
+            missing = [c for c in COLUMNS if c not in m]
+            if missing:
+                raise PublishError(f"{path} lacks the column(s) {', '.join(missing)}")
+            runs.setdefault(variant, []).append({**m, "seed": seed})
+    if not runs:
+        raise PublishError(f"{folder}: no <variant>_seed<k>.csv files for the seeds of summary.json")
+    return summary, runs
+
+
+def toy_rows(summary: dict, runs: dict[str, list[dict]]) -> list[dict]:
+    rows = []
+    for variant, seed_runs in runs.items():
+        reward = np.array([tail_mean(r["reward"]) for r in seed_runs])
+        cost = np.array([tail_mean(r["cost"]) for r in seed_runs])
+        rows.append({"variant": variant, "seeds": [r["seed"] for r in seed_runs],
+                     "iterations": int(len(seed_runs[0]["reward"])),
+                     "final_reward_mean": float(reward.mean()), "final_reward_std": float(reward.std()),
+                     "final_cost_mean": float(cost.mean()), "final_cost_std": float(cost.std()),
+                     "cost_threshold": float(summary["threshold"]),
+                     "holds": bool(cost.mean() <= summary["threshold"]),
+                     "seeds_within": int(np.sum(cost <= summary["threshold"]))})
+    return rows
+
+
+def toy_markdown(summary: dict, rows: list[dict]) -> str:
+    from swarm_tasks import optimal_reward
+    optimum = optimal_reward(summary["agents"], summary["threshold"])
+    lines = [f"N = {summary['agents']}, b = {summary['threshold']:g}, optimum reward min(N/2, b) = {optimum:g}; "
+             f"realised reward and cost, mean over the last 10% of iterations, then mean ± std over seeds.", "",
+             "| variant | seeds | iterations | final reward | final cost | b | cost − b | constraint holds | "
+             "seeds within b |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {TOY_NAMES.get(r['variant'], r['variant'])} | {len(r['seeds'])} | {r['iterations']} | "
+                     f"{r['final_reward_mean']:.3f} ± {r['final_reward_std']:.3f} | "
+                     f"{r['final_cost_mean']:.3f} ± {r['final_cost_std']:.3f} | {r['cost_threshold']:g} | "
+                     f"{r['final_cost_mean'] - r['cost_threshold']:+.3f} | {'yes' if r['holds'] else '**no**'} | "
+                     f"{r['seeds_within']}/{len(r['seeds'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def replace_block(text: str, name: str, body: str) -> str:
+    begin, end = f"<!-- generated:{name} -->", f"<!-- end:{name} -->"
+    block = f"{begin}\n{body}{end}"
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        return head + block + rest.split(end, 1)[1]
+    return text.rstrip("\n") + f"\n\n{block}\n"
+
+
+def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
+    results = Path(results)
+    summary: dict = {}
+    readme = results / "README.md"
+    text = readme.read_text() if readme.exists() else "# Results\n"
+    if (results / "fig1").is_dir():
+        rows = fig1_rows(results / "fig1")
+        if rows:
+            plot_figure1(find_runs([results / "fig1"]), results / "fig1.png", smooth_window=smooth_window)
+            summary["fig1"] = rows
+            text = replace_block(text, "fig1", fig1_markdown(rows))
+            say(f"{results / 'fig1.png'}: {len(rows)} task/algorithm groups")
+    if (results / "toy" / "summary.json").exists():
+        from launch.toy_study import plot as toy_plot
+        toy_summary, runs = load_toy(results / "toy")
+        window = max(1, int(0.02 * len(next(iter(runs.values()))[0]["reward"])))
+        toy_plot(runs, toy_summary["agents"], toy_summary["threshold"], results / "fig3.png", window)
+        rows = toy_rows(toy_summary, runs)
+        summary["toy"] = rows
+        text = replace_block(text, "toy", toy_markdown(toy_summary, rows))
+        say(f"{results / 'fig3.png'}: the toy game, {len(rows)} variants")
+    if not summary:
+        raise PublishError(f"{results}: neither fig1/ run folders nor toy/summary.json to report")
+    readme.write_text(text)
+    (results / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    say(f"{readme}: tables regenerated")
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="publish_results", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("collect", help="copy run folders' CSVs and configs into results/")
+    c.add_argument("sources", nargs="+", type=Path, help="grid folders (or run folders)")
+    c.add_argument("--out", type=Path, required=True, help="e.g. results/fig1")
+    r = sub.add_parser("report", help="regenerate results/ tables and plots from the committed files")
+    r.add_argument("results", type=Path, nargs="?", default=ROOT / "results")
+    r.add_argument("--smooth", type=int, default=None, help="moving-average window of fig1 (default: a tenth)")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "collect":
+            collect(args.sources, args.out)
+        else:
+            report(args.results, args.smooth)
+    except (PublishError, FileNotFoundError, ValueError) as err:
+        print(f"publish_results: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,96 @@
+"""launch/publish_results.py on fixture run folders: what collect copies, and the tables and plots of report
+(hand-computed final means), regenerated from the copied files alone."""
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from launch.publish_results import collect, main, report
+from launch.toy_study import COLUMNS
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def fake_run(grid: Path, task: str, algo: str, seed: int, episodes: int, ret_offset: float, cost: float,
+             planned: int | None = None) -> Path:
+    d = grid / task / algo / f"seed{seed}"
+    d.mkdir(parents=True)
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "team_return", "team_cost", "episode_s"])
+        for e in range(episodes):
+            w.writerow([e, e + ret_offset, cost, 0.5])
+    (d / "config.json").write_text(json.dumps({"run": {"task": task, "seed": seed}}))
+    (d / "experiment.json").write_text(json.dumps({
+        "task": task, "algo": algo, "seed": seed, "label": algo, "overrides": {},
+        "config": {"b_bar": 2.0, "M": planned or episodes}}))
+    (d / "run_swarm.log").write_text("...\nwall time 1800.0 s\n=== resume\nwall time 1800.0 s\n")
+    (d / "checkpoints").mkdir()
+    (d / "checkpoints" / "agent_0.pt").write_bytes(b"x" * 100)
+    return d
+
+
+def fake_toy(folder: Path) -> None:
+    folder.mkdir(parents=True)
+    (folder / "summary.json").write_text(json.dumps({"agents": 4, "threshold": 1.0, "seeds": [0, 1]}))
+    for variant, level in (("dpdac", 1.0), ("unconstrained", 2.0)):
+        for seed in (0, 1):
+            with open(folder / f"{variant}_seed{seed}.csv", "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(COLUMNS)
+                for t in range(100):
+                    w.writerow([t, level + 0.1 * seed, level - 0.1 * seed, 0.5, level, level])
+
+
+def test_collect_then_report_from_the_copies_alone(tmp_path):
+    grid = tmp_path / "runs"
+    fake_run(grid, "formation", "dpdac-er", 0, 20, 0.0, 1.5)
+    fake_run(grid, "formation", "dpdac-er", 1, 20, 1.0, 2.5)
+    fake_run(grid, "formation", "dac-er", 0, 10, -5.0, 4.0, planned=20)     # an unfinished run
+    results = tmp_path / "results"
+    fake_toy(results / "toy")
+    written = collect([grid], results / "fig1", say=lambda *_: None)
+    assert len(written) == 3
+    copied = results / "fig1" / "formation" / "dpdac-er" / "seed0"
+    assert sorted(p.name for p in copied.iterdir()) == ["config.json", "experiment.json", "metrics.csv",
+                                                        "run_info.json"]      # no checkpoints, no logs
+    info = json.loads((copied / "run_info.json").read_text())
+    assert info["episodes_done"] == 20 and info["wall_s"] == 3600.0 and info["episode_s_sum"] == 10.0
+    shutil.rmtree(grid)                                  # the report needs nothing but results/
+    (results / "README.md").write_text("# Our results\n\nprose\n\n<!-- generated:fig1 -->\nold\n<!-- end:fig1 -->\n"
+                                       "\nmore prose\n")
+    summary = report(results, say=lambda *_: None)
+    by_algo = {r["algo"]: r for r in summary["fig1"]}
+    er = by_algo["dpdac-er"]
+    # last 10% of 20 episodes = episodes 18, 19: returns 18.5 (seed 0) and 19.5 (seed 1)
+    assert er["final_return_mean"] == pytest.approx(19.0) and er["final_return_std"] == pytest.approx(0.5)
+    assert er["final_cost_mean"] == pytest.approx(2.0) and er["holds"] is True and er["seeds_within"] == 1
+    dac = by_algo["dac-er"]
+    assert dac["episodes"] == [10] and dac["final_return_mean"] == pytest.approx(4.0)   # episode 9 - 5
+    assert dac["holds"] is False and dac["wall_h"] == [1.0]
+    toy = {r["variant"]: r for r in summary["toy"]}
+    assert toy["dpdac"]["final_reward_mean"] == pytest.approx(1.05)
+    assert toy["dpdac"]["final_cost_mean"] == pytest.approx(0.95) and toy["dpdac"]["holds"] is True
+    assert toy["unconstrained"]["holds"] is False
+    text = (results / "README.md").read_text()
+    assert text.startswith("# Our results\n\nprose\n") and "more prose" in text and "\nold\n" not in text
+    assert "| Formation | DPDAC-ER | 2 | 20 | 19.00 ± 0.50 | 2.000 ± 0.500 | 2 | +0.000 | yes | 1/2 | 1.00, 1.00 |" in text
+    assert "| Formation | DAC-ER | 1 | 10 of 20 | 4.00 ± 0.00 | 4.000 ± 0.000 | 2 | +2.000 | **no** | 0/1 | 1.00 |" in text
+    assert "<!-- generated:toy -->" in text
+    for png in ("fig1.png", "fig3.png"):
+        assert (results / png).stat().st_size > 20_000
+    assert report(results, say=lambda *_: None) == summary and (results / "README.md").read_text() == text
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    assert main(["collect", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["collect", str(tmp_path / "empty"), "--out", str(tmp_path / "r")]) == 2
+    assert "no run folders" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    assert "neither fig1/" in capsys.readouterr().err
