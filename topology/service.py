@@ -5,6 +5,7 @@ Graphs come from the pure ``sample_graph(n, k, seed)``, so a restarted service a
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import signal
@@ -16,7 +17,7 @@ import numpy as np
 
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
-from swarm_proto.messages import Control, Neighbours, ProtocolError, RejectCounter, decode, encode
+from swarm_proto.messages import Control, Neighbours, ProtocolError, Reject, RejectCounter, decode, encode
 from swarm_proto.session import Inbox, NetConfig, exit_process, open_session
 from topology.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
 
@@ -88,6 +89,7 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
                 if agent >= run.n_agents:
                     raise ValueError(f"agent {agent} >= N={run.n_agents}")
             except ValueError as err:
+                rejects.add(ProtocolError(Reject.FIELD, str(err)), str(query.key_expr))
                 query.reply_err(str(err))
                 query.drop()
                 continue
@@ -102,6 +104,10 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
             d.undeclare()
         session.close()
     log.info("topology service done: %d answers, rejects %s", answered, dict(rejects.counts))
+    out = Path(run.out_dir)
+    if out.is_dir():
+        (out / "topology.json").write_text(json.dumps({"pid": os.getpid(), "answered": answered,
+                                                       "rejects": rejects.as_dict()}, indent=2, sort_keys=True))
     return 0
 
 

@@ -87,3 +87,38 @@ def config(out: Path) -> dict:
 
 def id_list(text: str) -> set[int]:
     return {int(x) for x in text.split(";") if x != ""}
+
+
+@contextmanager
+def hostile_peer(cfg: dict):
+    """A Zenoh peer of our own (the test process) joined to a running swarm through its rendezvous endpoint:
+    explicit endpoints, multicast off, closed on the way out."""
+    import zenoh
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    conf.insert_json5("connect/endpoints", json.dumps([cfg["net"]["rendezvous"]]))
+    session = zenoh.open(conf)
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def wait_peers(session, rid: str, n_agents: int, proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Declarations reach a new peer asynchronously: wait until every agent's liveliness token is seen here,
+    then until a publisher on the step key matches subscribers."""
+    from swarm_proto import keys
+    deadline = time.monotonic() + timeout_s
+    while len([r for r in session.liveliness().get(keys.alive_agents(rid), timeout=1.0) if r.ok]) < n_agents:
+        assert proc.poll() is None and time.monotonic() < deadline, "agents never became visible"
+        time.sleep(0.05)
+    pub = session.declare_publisher(keys.env_step(rid))
+    try:
+        while not pub.matching_status.matching:
+            assert time.monotonic() < deadline, "no subscriber matched"
+            time.sleep(0.05)
+    finally:
+        pub.undeclare()
+

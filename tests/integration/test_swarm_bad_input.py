@@ -8,36 +8,20 @@ from __future__ import annotations
 
 import json
 import threading
-import time
 
 import msgpack
 import numpy as np
 import pytest
 import zenoh
 
-from swarm_helpers import FAST, config, finish, launcher_log, rows, swarm, wait_for_file, wait_rows
+from swarm_helpers import (FAST, config, finish, hostile_peer, launcher_log, rows, swarm, wait_for_file, wait_peers,
+                           wait_rows)
 from swarm_proto import keys
 from swarm_proto.messages import Action, Reward, Step, encode
 from topology.graph import sample_graph
 
 pytestmark = pytest.mark.timeout(300)
 EPISODES = 60
-
-
-def _wait_peers(session, rid, proc, timeout_s=30.0):
-    """Declarations reach a new peer asynchronously: wait until every agent's liveliness token is seen here,
-    then until a publisher on the step key matches subscribers."""
-    deadline = time.monotonic() + timeout_s
-    while len([r for r in session.liveliness().get(keys.alive_agents(rid), timeout=1.0) if r.ok]) < 3:
-        assert proc.poll() is None and time.monotonic() < deadline, "agents never became visible"
-        time.sleep(0.05)
-    pub = session.declare_publisher(keys.env_step(rid))
-    try:
-        while not pub.matching_status.matching:
-            assert time.monotonic() < deadline, "no subscriber matched"
-            time.sleep(0.05)
-    finally:
-        pub.undeclare()
 
 
 def _envelope(body: dict, run_id: str, src, msg_type="step", version=1) -> bytes:
@@ -61,14 +45,8 @@ def test_malformed_messages_are_counted_and_the_run_goes_on(tmp_path):
         rid, seed = cfg["run"]["run_id"], cfg["run"]["seed"]
         done_rounds = wait_rows(out / "metrics.csv", 2, proc)
 
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-        conf.insert_json5("connect/endpoints", json.dumps([cfg["net"]["rendezvous"]]))
-        session = zenoh.open(conf)
-        try:
-            _wait_peers(session, rid, proc)
+        with hostile_peer(cfg) as session:
+            wait_peers(session, rid, 3, proc)
             step_key = keys.env_step(rid)
             good_obs = np.zeros((3, 15), np.float32)
             nan_obs = good_obs.copy()
@@ -105,8 +83,6 @@ def test_malformed_messages_are_counted_and_the_run_goes_on(tmp_path):
                     probes += 1
             assert probes >= 5
             rc = finish(proc)
-        finally:
-            session.close()
     assert rc == 0, launcher_log(out)
 
     metrics = rows(out / "metrics.csv")
