@@ -9,7 +9,7 @@ process attacks it as real Zenoh peers:
   garbage and forged actions on ``agent/1/action``, declare a liveliness token, subscribe to steps and rewards,
   and query ``agent/0/params`` and ``env/spec``: no link is ever set up, nothing arrives anywhere;
 * an insider holding agent 1's real certificate and key puts forged actions as agent 2 on ``agent/2/action``,
-  declares a liveliness token for an agent that is not in the run and subscribes to agents 0's and 2's rewards:
+  a forged verdict as agent 2 on ``agent/0/verdict/2``, asks agent 0 for parameters as agent 2, declares a liveliness token for an agent that is not in the run and subscribes to agents 0's and 2's rewards:
   the ACLs drop all of it, while what agent 1 may do (subscribe to steps and to its own reward, put on
   ``agent/1/action``) goes through, which shows that the link and the attack were real.
 
@@ -39,7 +39,7 @@ from security.intruders import Intruder, listening_ports, peer_config, tls_clien
 from swarm_helpers import FAST, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file, wait_rows
 from launch.make_certs import make_ca, make_leaf, make_self_signed, process_names
 from swarm_proto import keys
-from swarm_proto.messages import Action, encode
+from swarm_proto.messages import Action, Verdict, encode
 
 pytestmark = pytest.mark.timeout(300)
 N_AGENTS = 3
@@ -114,10 +114,13 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
         # the env server's subscriber of agent/*/action is known to the insider: its put on agent/2/action is really
         # sent over the link (not dropped locally for want of a route); only the receiving side's ACL can stop it
         assert ins.matching(keys.agent_action(rid, 2))
+        # likewise agent 0's verdict subscriber: a verdict in agent 2's name would really be sent
+        assert ins.matching(keys.agent_verdict(rid, 0, 2))
 
         now = len(rows(out / "metrics.csv"))
         forged_as_2 = encode(Action(episode=now + 20, t=0, action=np.zeros(2, np.float32)), rid, 2)
         forged_as_1 = encode(Action(episode=now + 20, t=0, action=np.zeros(2, np.float32)), rid, 1)
+        forged_verdict = encode(Verdict(round=0, got=False), rid, 2)
         for _ in range(5):
             for who in outs:
                 who.put(keys.agent_action(rid, 1), b"\x00 garbage from an outsider")
@@ -130,6 +133,11 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
                 who.query(keys.env_spec(rid))
             ins.put(keys.agent_action(rid, 2), forged_as_2)
             ins.put(keys.agent_action(rid, 2), b"\x00 garbage as agent 2")
+            # a verdict as agent 2 ("I did not get your round-0 parameters"), and parameter queries as agent 2:
+            # arriving, agent 0 would count the stale verdict and the stale or bad queries
+            ins.put(keys.agent_verdict(rid, 0, 2), forged_verdict)
+            ins.query(keys.params_selector(rid, 0, 0, 2))
+            ins.query(f"{keys.agent_params(rid, 0, 2)}?round=abc")
             time.sleep(0.3)
         for _ in range(CONTROL_PUTS):
             ins.put(keys.agent_action(rid, 1), b"\x00 garbage agent 1 may send")
