@@ -13,6 +13,7 @@ from torch import nn
 
 from agent_node.learner import Learner
 from agent_node.networks import GaussianActor
+from agent_node.optim import Adam
 
 
 class ActorPerAgent(nn.Module):
@@ -40,7 +41,7 @@ class CentralLearner(Learner):
         self.shared_actor = shared_actor
         if not shared_actor:
             self.actor = ActorPerAgent(n_agents, obs_dim, act_dim, cfg.hidden)
-            self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_pi)
+            self.actor_opt = Adam(self.actor.parameters(), lr=cfg.lr_pi)
 
     def _own(self, logp_BN: torch.Tensor) -> torch.Tensor:
         return logp_BN.mean(1)

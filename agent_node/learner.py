@@ -15,6 +15,7 @@ from torch.nn.utils import parameters_to_vector
 from agent_node.config import LearnerConfig, discounted_threshold
 from agent_node.losses import actor_loss, critic_loss, critic_targets, dual_loss, temperature_loss
 from agent_node.networks import GaussianActor, MLPCritic, NumpyPolicy
+from agent_node.optim import Adam
 
 CONSENSUS_GROUPS = ("critic_r", "critic_c", "actor", "lambda")
 
@@ -60,16 +61,16 @@ class Learner:
         self.q1 = critic_cls(critic_agents, obs_dim, act_dim, cfg.hidden)
         self.q2 = critic_cls(critic_agents, obs_dim, act_dim, cfg.hidden)
         self.q1_target, self.q2_target = copy.deepcopy(self.q1), copy.deepcopy(self.q2)
-        self.critic_r_opt = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr_q)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr_pi)
+        self.critic_r_opt = Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr_q)
+        self.actor_opt = Adam(self.actor.parameters(), lr=cfg.lr_pi)
         self.log_alpha = torch.tensor([cfg.log_alpha_init if cfg.entropy else -math.inf], requires_grad=cfg.entropy)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr_alpha) if cfg.entropy else None
+        self.alpha_opt = Adam([self.log_alpha], lr=cfg.lr_alpha) if cfg.entropy else None
         if cfg.safe:
             self.qc = critic_cls(critic_agents, obs_dim, act_dim, cfg.hidden)
             self.qc_target = copy.deepcopy(self.qc)
-            self.critic_c_opt = torch.optim.Adam(self.qc.parameters(), lr=cfg.lr_q)
+            self.critic_c_opt = Adam(self.qc.parameters(), lr=cfg.lr_q)
             self.log_lambda = torch.tensor([cfg.log_lambda_init], requires_grad=True)
-            self.lambda_opt = torch.optim.Adam([self.log_lambda], lr=cfg.lr_lambda)
+            self.lambda_opt = Adam([self.log_lambda], lr=cfg.lr_lambda)
         else:
             self.qc = self.qc_target = self.critic_c_opt = self.log_lambda = self.lambda_opt = None
         self.threshold = discounted_threshold(cfg.cost_threshold, cfg.gamma, episode_length)

@@ -26,6 +26,7 @@ from torch.nn.utils import parameters_to_vector
 from agent_node.config import LearnerConfig
 from agent_node.gnn import GNNCritic
 from agent_node.learner import Learner
+from agent_node.optim import Adam
 
 TARGET_RATIO, TARGET_N = 1.5, 10
 
@@ -36,11 +37,11 @@ def install_critics(learner: Learner, make_critic: Callable[[], torch.nn.Module]
     cfg = learner.cfg
     learner.q1, learner.q2 = make_critic(), make_critic()
     learner.q1_target, learner.q2_target = copy.deepcopy(learner.q1), copy.deepcopy(learner.q2)
-    learner.critic_r_opt = torch.optim.Adam([*learner.q1.parameters(), *learner.q2.parameters()], lr=cfg.lr_q)
+    learner.critic_r_opt = Adam([*learner.q1.parameters(), *learner.q2.parameters()], lr=cfg.lr_q)
     if cfg.safe:
         learner.qc = make_critic()
         learner.qc_target = copy.deepcopy(learner.qc)
-        learner.critic_c_opt = torch.optim.Adam(learner.qc.parameters(), lr=cfg.lr_q)
+        learner.critic_c_opt = Adam(learner.qc.parameters(), lr=cfg.lr_q)
 
 
 def random_batch(rng: np.random.Generator, batch: int, n: int, obs_dim: int, act_dim: int) -> dict[str, np.ndarray]:
