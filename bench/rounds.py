@@ -265,7 +265,7 @@ def _zenoh_setup(spec: dict, wd: Path):
     from swarm_proto.session import NetConfig
     run = RunConfig(run_id=spec["run_id"], task=spec["task"], n_agents=spec["n"], episodes=spec["rounds"] + 1,
                     seed=spec["seed"], out_dir=str(wd / "run"))
-    net = NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_off" not in spec.get("levers", ""))
+    net = NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_on" in spec.get("levers", ""))
     cfg = LearnerConfig(hidden=spec["hidden"]).resolved(spec["task"])
     return run, net, cfg
 
@@ -284,7 +284,7 @@ def worker_hub(spec: dict, wd: Path) -> None:
 
 
 def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
-    probe_levers = ",".join(x for x in spec.get("levers", "").split(",") if x and x != "shm_off")
+    probe_levers = ",".join(x for x in spec.get("levers", "").split(",") if x and x != "shm_on")
     if probe_levers:
         from bench import probe
         probe.install(None, probe_levers, config=str(wd / "config.json"))
@@ -424,7 +424,7 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
             write_config(wd / "config.json", {
                 "run": RunConfig(run_id=spec["run_id"], task=task, n_agents=n, episodes=rounds + 1, seed=seed,
                                  out_dir=str(wd / "run")),
-                "net": NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_off" not in levers),
+                "net": NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_on" in levers),
                 "topology": TopologyConfig(graph="random", density=density),
                 "learner": LearnerConfig(hidden=hidden).resolved(task)})
             spawn("topology", ["-m", "topology", "--config", str(wd / "config.json")])

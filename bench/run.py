@@ -128,7 +128,7 @@ class Bench:
             res["baselines"] = {}
             for levers in a.lever_sets:
                 names = levers.split(",")
-                flags = ["--shared-memory", "false"] if "shm_off" in names else []
+                flags = ["--shared-memory", "true"] if "shm_on" in names else []
                 # each lever run right after its own baseline run, so that a change in machine load between
                 # the two is as small as it can be
                 res["baselines"][levers] = self.section(
@@ -140,7 +140,7 @@ class Bench:
                     f"N={n} distributed run with levers {levers}", swarm_runs.run, n, task=a.task,
                     episodes=first_train + a.lever_train_episodes, first_train=first_train,
                     out=self.work / f"swarm_n{n}_{levers.replace(',', '_')}",
-                    seed=a.seed, levers=",".join(x for x in names if x != "shm_off"), log=self.log,
+                    seed=a.seed, levers=",".join(x for x in names if x != "shm_on"), log=self.log,
                     extra=["--density", str(a.density), *flags])
             vec = self.work / f"vectors_n{n}.npz"
             sizes = (self.result["per_n"].get(str(n)) or {}).get("payload")
@@ -557,11 +557,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="measure the candidate fixes (bench/probe.py levers) at --levers-n (full runs only)")
     ap.add_argument("--levers-n", type=int, nargs="+", default=[10])
     ap.add_argument("--lever-sets", nargs="+",
-                    default=["shm_off", "local_topology", "shm_off,local_topology"],
-                    help="lever sets for distributed runs: bench/probe.py levers, and shm_off (--shared-memory false)")
+                    default=["local_topology", "shm_on"],
+                    help="lever sets for distributed runs: bench/probe.py levers, and shm_on (--shared-memory true)")
     ap.add_argument("--lever-train-episodes", type=int, default=12)
     ap.add_argument("--round-lever-sets", nargs="+",
-                    default=["local_topology", "shm_off"])
+                    default=["local_topology", "shm_on"])
     ap.add_argument("--max-load", type=float, default=None,
                     help="wait until the 1-minute load is at most this (default 1.5 full, off quick; 0: never wait)")
     ap.add_argument("--max-wait", type=float, default=1200.0, help="longest wait for a quiet machine (s)")
