@@ -187,8 +187,10 @@ class AgentNode:
 
     def ask(self, selector: str, tag_key, decode_reply, timeout_s: float, payload: bytes | None = None,
             per_try_s: float | None = None):
-        """A get, retried until an ok reply decodes or the timeout passes; the decoded reply or None."""
+        """A get, retried until an ok reply decodes or the timeout passes; the decoded reply or None. A get already
+        issued for ``tag_key`` (``prefetch``) is used first: its reply may be here already."""
         deadline = Deadline(timeout_s)
+        prefetched = tag_key in self.replies
 
         def answer():
             for reply in self.replies.get(tag_key, []):
@@ -203,7 +205,9 @@ class AgentNode:
 
         try:
             while not deadline.expired():
-                self._get(selector, tag_key, payload, max(min(deadline.left(), per_try_s or timeout_s), 0.01))
+                if not prefetched:
+                    self._get(selector, tag_key, payload, max(min(deadline.left(), per_try_s or timeout_s), 0.01))
+                prefetched = False
                 got = self.wait_for(answer, deadline.left(), selector)
                 if got is None:
                     return None
@@ -299,6 +303,12 @@ class AgentNode:
             return msg
         return self.ask(keys.topology_round(self.rid, round_k, self.agent), ("topology", round_k), parse,
                         self.net.topology_timeout_s)
+
+    def prefetch_neighbours(self, round_k: int) -> None:
+        """Ask the topology service for round k's neighbours now (at the start of episode k), so that the answer
+        is here when the round begins; ``neighbours(k)`` reads it, or asks again if it did not come."""
+        self._get(keys.topology_round(self.rid, round_k, self.agent), ("topology", round_k), None,
+                  self.net.topology_timeout_s)
 
     # --- consensus ------------------------------------------------------------------------------------
     def _check_params(self, params: Params, round_k: int) -> dict[str, np.ndarray]:
@@ -588,6 +598,8 @@ class AgentNode:
     def iterate(self, episode: int, first: Step) -> dict:
         """One training iteration: play the episode, learn, one consensus round. Returns the CSV row."""
         t0 = time.monotonic()
+        if self.spec.decentralized:
+            self.prefetch_neighbours(episode)
         transitions, complete = self.run_episode(episode, first)
         t1 = time.monotonic()
         stats = self.train(transitions)
