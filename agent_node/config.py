@@ -47,6 +47,10 @@ class LearnerConfig:
     robust_clip: float = field(default=0.0, metadata={
         "help": "> 0: self-centred clipping x_i + Σ w clip(x_j - x_i, τ) for untrusted neighbours"})
     digest_size: int = field(default=256, metadata={"help": "length of the parameter sketch sent to the monitor"})
+    mix_targets: bool = field(default=True, metadata={
+        "help": "average the target critics with the same weights as the critics in every round (false: "
+                "Algorithm 1 as printed, where each agent's targets follow only its own critics; that made the "
+                "critic loss grow without bound at Table 2's l_Q here, see docs/experiments.md)"})
 
     def resolved(self, task: str) -> "LearnerConfig":
         b, lr_pi, lr_lambda, lr_alpha = TABLE2_PER_TASK.get(task, TABLE2_PER_TASK["formation"])

@@ -17,7 +17,7 @@ from agent_node.losses import actor_loss, critic_loss, critic_targets, dual_loss
 from agent_node.networks import GaussianActor, MLPCritic, NumpyPolicy
 from agent_node.optim import Adam
 
-CONSENSUS_GROUPS = ("critic_r", "critic_c", "actor", "lambda")
+CONSENSUS_GROUPS = ("critic_r", "critic_c", "actor", "lambda", "critic_r_target", "critic_c_target")
 
 
 def critic_class(name: str):
@@ -182,10 +182,20 @@ class Learner:
         groups = {"critic_r": [*self.q1.parameters(), *self.q2.parameters()], "actor": list(self.actor.parameters())}
         if self.cfg.safe:
             groups["critic_c"] = list(self.qc.parameters())
+        if self.cfg.mix_targets:
+            # The target critics are averaged with the same weights as the critics. With W doubly stochastic this
+            # leaves the network average of the targets what Algorithm 1 makes it (the EMA of the average
+            # critic); it only removes the agents' disagreement about the targets. Without it each agent's
+            # target follows its own critic alone, the agents' targets drift apart while their critics are
+            # held together, and here the critic loss grew without bound (docs/experiments.md).
+            groups["critic_r_target"] = [*self.q1_target.parameters(), *self.q2_target.parameters()]
+            if self.cfg.safe:
+                groups["critic_c_target"] = list(self.qc_target.parameters())
         return groups
 
     def consensus_vectors(self) -> dict[str, np.ndarray]:
-        """(ω^r, ω^c, θ, λ) as flat float32 vectors. λ itself is averaged, as in Algorithm 1 (not log λ)."""
+        """(ω^r, ω^c, θ, λ) as flat float32 vectors (and the target critics ω̄^r, ω̄^c with ``mix_targets``).
+        λ itself is averaged, as in Algorithm 1 (not log λ)."""
         with torch.no_grad():
             out = {name: parameters_to_vector(ps).numpy().astype(np.float32).copy()
                    for name, ps in self._groups().items()}

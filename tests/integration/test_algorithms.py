@@ -32,13 +32,15 @@ def test_each_algorithm_runs_and_matches_table1(tmp_path, name):
         assert learners == ["central"] and models["central"]["acting_for"] == [0, 1, 2]
     totals = tuple(sum(m[k] for m in models.values()) for k in ("reward_critics", "cost_critics", "actors"))
     assert totals == spec.table1(3), (name, totals)
-    # consensus vectors: critics and actor always, cost critic and λ exactly when the algorithm is safe
+    # consensus vectors: critics (and their targets) and actor always, cost critic (and its target) and λ exactly
+    # when the algorithm is safe
     groups = {frozenset(m["consensus_parameters"]) for m in models.values()}
-    expected = {"critic_r", "actor"} | ({"critic_c", "lambda"} if spec.safe else set())
+    expected = {"critic_r", "critic_r_target", "actor"} | ({"critic_c", "critic_c_target", "lambda"} if spec.safe
+                                                           else set())
     assert groups == {frozenset(expected)}
     for r in rows(out / "metrics.csv"):
         assert (float(r["lambda_mean"]) > 0) == spec.safe
         assert (float(r["alpha_mean"]) > 0) == spec.entropy
     if spec.local_critic:  # critics on (o_i, a_i): input 15 + 2 instead of 3 × 17
         m = models["agent_0"]["consensus_parameters"]
-        assert m["critic_r"] == 2 * ((17 * 32 + 32) + (32 * 32 + 32) + (32 + 1))
+        assert m["critic_r"] == m["critic_r_target"] == 2 * ((17 * 32 + 32) + (32 * 32 + 32) + (32 + 1))

@@ -245,7 +245,26 @@ def test_learner_without_safety_has_no_dual_variable():
     stats = learner.update(_batch(cost=10.0))
     assert learner.lam == 0.0
     assert "loss_dual" not in stats and "loss_critic_c" not in stats
-    assert set(learner.consensus_vectors()) == {"critic_r", "actor"}
+    assert set(learner.consensus_vectors()) == {"critic_r", "critic_r_target", "actor"}
+    assert set(_learner(algo="dac-er", mix_targets=False).consensus_vectors()) == {"critic_r", "actor"}
+
+
+def test_consensus_vectors_carry_the_target_critics_and_loading_moves_them():
+    learner = _learner()
+    vectors = learner.consensus_vectors()
+    assert set(vectors) == {"critic_r", "critic_c", "actor", "lambda", "critic_r_target", "critic_c_target"}
+    np.testing.assert_array_equal(vectors["critic_r_target"], vectors["critic_r"])   # targets start as copies
+    learner.update(_batch(cost=1.0))
+    after = learner.consensus_vectors()
+    # one soft update: ω̄ <- τ ω + (1 - τ) ω̄, so the target moved τ of the way to the updated critic
+    tau = learner.cfg.tau
+    np.testing.assert_allclose(after["critic_r_target"], tau * after["critic_r"] + (1 - tau) * vectors["critic_r"],
+                               atol=1e-6)
+    mixed = {k: v * 0.5 for k, v in after.items()}
+    learner.load_consensus_vectors(mixed)
+    got = learner.consensus_vectors()
+    for k in ("critic_r_target", "critic_c_target"):
+        np.testing.assert_allclose(got[k], mixed[k], atol=1e-7)
 
 
 # --- acting: the numpy forward pass is the torch actor's, and follows every change of θ --------------------
