@@ -11,11 +11,12 @@ run_swarm.log, the machine). Checkpoints, replay buffers and logs stay behind.
 ``report`` reads only the committed files and rewrites, in ``results/``:
 
     fig1.png        Figure 1 style: per task a cost panel (threshold dashed) above a return panel, one line per
-                    algorithm, mean ± std over seeds (launch/experiment_plots.py)
+                    algorithm, mean ± std over seeds (launch/experiment_plots.py); likewise <name>.png for every
+                    other folder of run folders in results/ (e.g. results/ablation_targets/)
     fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv, launch/toy_study.py)
     summary.json    the numbers of the tables below
-    README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1``,
-                    ``toy``): per task and algorithm the final return and final cost (mean over the last 10% of
+    README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1`` and
+                    the other run-folder folders by name, ``toy``): per task and algorithm the final return and final cost (mean over the last 10% of
                     the episodes each run did, then mean ± std over seeds), the threshold b̄, and whether the
                     constraint holds; the prose around the blocks is left as it is
 
@@ -40,7 +41,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
-from launch.experiment_plots import ALGO_NAMES, TASK_NAMES, find_runs, plot_figure1  # noqa: E402
+from launch.experiment_plots import ALGO_NAMES, TASK_NAMES, find_runs, plot_figure1, variant_label  # noqa: E402
 from launch.plots import read_metrics  # noqa: E402
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
@@ -81,9 +82,10 @@ def run_info(run_dir: Path) -> dict:
             "machine": machine()}
 
 
-def collect(sources: list[Path], out: Path, say=print) -> list[Path]:
-    """Copy every run folder (one with metrics.csv and experiment.json) below ``sources`` into ``out``, keeping
-    the <task>/<label>/seed<k> layout relative to its grid folder. Returns the folders written."""
+def collect(sources: list[Path], out: Path, say=print, variant: dict | None = None) -> list[Path]:
+    """Copy every run folder (one with metrics.csv and experiment.json) below ``sources`` into ``out``, in the
+    <task>/<label>/seed<k> layout. ``variant`` (settings such as {"mix_targets": False}) is recorded in the copy's
+    experiment.json as the run's variant, for a run made before the setting had a flag; it joins the label."""
     written = []
     for source in sources:
         source = Path(source)
@@ -95,11 +97,16 @@ def collect(sources: list[Path], out: Path, say=print) -> list[Path]:
                 say(f"skipped {run_dir}: no experiment.json (not a run_experiment run folder)")
                 continue
             exp = json.loads((run_dir / "experiment.json").read_text())
+            if variant:
+                exp["overrides"] = {**exp.get("overrides", {}), **variant}
+                exp["label"] = variant_label(exp["algo"], exp["overrides"])
+                exp["variant_recorded_by"] = "publish_results collect --variant"
             dest = out / exp["task"] / exp["label"] / f"seed{exp['seed']}"
             dest.mkdir(parents=True, exist_ok=True)
             for name in RUN_FILES:
                 if (run_dir / name).exists():
                     shutil.copy2(run_dir / name, dest / name)
+            (dest / "experiment.json").write_text(json.dumps(exp, indent=2) + "\n")
             info = run_info(run_dir)
             (dest / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
             say(f"{dest}: {info['episodes_done']}/{info['episodes_planned']} episodes, "
@@ -116,7 +123,7 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
     return float(np.mean(values[-k:]))
 
 
-def fig1_rows(folder: Path) -> list[dict]:
+def run_rows(folder: Path) -> list[dict]:
     runs = [r for r in find_runs([folder]) if len(r.metrics.get("episode", []))]
     groups: dict[tuple[str, str], list] = {}
     for r in runs:
@@ -151,7 +158,7 @@ def fig1_rows(folder: Path) -> list[dict]:
     return rows
 
 
-def fig1_markdown(rows: list[dict]) -> str:
+def runs_markdown(rows: list[dict]) -> str:
     lines = ["| task | algorithm | seeds | episodes | final return | final cost | b̄ | cost − b̄ | constraint holds | "
              "seeds within b̄ | wall time per run (h) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
@@ -236,13 +243,13 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
     summary: dict = {}
     readme = results / "README.md"
     text = readme.read_text() if readme.exists() else "# Results\n"
-    if (results / "fig1").is_dir():
-        rows = fig1_rows(results / "fig1")
+    for folder in sorted(p for p in results.iterdir() if p.is_dir() and p.name != "toy"):
+        rows = run_rows(folder)
         if rows:
-            plot_figure1(find_runs([results / "fig1"]), results / "fig1.png", smooth_window=smooth_window)
-            summary["fig1"] = rows
-            text = replace_block(text, "fig1", fig1_markdown(rows))
-            say(f"{results / 'fig1.png'}: {len(rows)} task/algorithm groups")
+            plot_figure1(find_runs([folder]), results / f"{folder.name}.png", smooth_window=smooth_window)
+            summary[folder.name] = rows
+            text = replace_block(text, folder.name, runs_markdown(rows))
+            say(f"{results / (folder.name + '.png')}: {len(rows)} task/algorithm groups")
     if (results / "toy" / "summary.json").exists():
         from launch.toy_study import plot as toy_plot
         toy_summary, runs = load_toy(results / "toy")
@@ -253,7 +260,7 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
         text = replace_block(text, "toy", toy_markdown(toy_summary, rows))
         say(f"{results / 'fig3.png'}: the toy game, {len(rows)} variants")
     if not summary:
-        raise PublishError(f"{results}: neither fig1/ run folders nor toy/summary.json to report")
+        raise PublishError(f"{results}: neither folders of run folders nor toy/summary.json to report")
     readme.write_text(text)
     (results / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     say(f"{readme}: tables regenerated")
@@ -267,13 +274,21 @@ def main(argv: list[str] | None = None) -> int:
     c = sub.add_parser("collect", help="copy run folders' CSVs and configs into results/")
     c.add_argument("sources", nargs="+", type=Path, help="grid folders (or run folders)")
     c.add_argument("--out", type=Path, required=True, help="e.g. results/fig1")
+    c.add_argument("--variant", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="record a setting the runs were made with, e.g. mix_targets=false")
     r = sub.add_parser("report", help="regenerate results/ tables and plots from the committed files")
     r.add_argument("results", type=Path, nargs="?", default=ROOT / "results")
     r.add_argument("--smooth", type=int, default=None, help="moving-average window of fig1 (default: a tenth)")
     args = parser.parse_args(argv)
     try:
         if args.command == "collect":
-            collect(args.sources, args.out)
+            variant = {}
+            for item in args.variant:
+                key, eq, value = item.partition("=")
+                if not eq or not key:
+                    raise PublishError(f"--variant {item!r} is not KEY=VALUE")
+                variant[key] = {"true": True, "false": False}.get(value.lower(), value)
+            collect(args.sources, args.out, variant=variant)
         else:
             report(args.results, args.smooth)
     except (PublishError, FileNotFoundError, ValueError) as err:

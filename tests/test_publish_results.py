@@ -93,4 +93,18 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["collect", str(tmp_path / "empty"), "--out", str(tmp_path / "r")]) == 2
     assert "no run folders" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "empty")]) == 2
-    assert "neither fig1/" in capsys.readouterr().err
+    assert "neither folders of run folders" in capsys.readouterr().err
+
+
+def test_collect_records_a_variant_the_run_had_no_flag_for(tmp_path):
+    fake_run(tmp_path / "runs", "formation", "dpdac-er", 0, 10, 0.0, 1.0)
+    assert main(["collect", str(tmp_path / "runs"), "--out", str(tmp_path / "r"), "--variant", "mix_targets=false"]) == 0
+    copied = tmp_path / "r" / "formation" / "dpdac-er+mix_targets=False" / "seed0"
+    exp = json.loads((copied / "experiment.json").read_text())
+    assert exp["overrides"] == {"mix_targets": False} and exp["label"] == "dpdac-er+mix_targets=False"
+    (tmp_path / "results").mkdir()
+    shutil.move(str(tmp_path / "r"), str(tmp_path / "results" / "ablation"))
+    rows = report(tmp_path / "results", say=lambda *_: None)["ablation"]
+    assert [r["label"] for r in rows] == ["dpdac-er+mix_targets=False"]
+    assert "| Formation | DPDAC-ER+mix_targets=False | 1 | 10 |" in (tmp_path / "results" / "README.md").read_text()
+    assert (tmp_path / "results" / "ablation.png").exists()
