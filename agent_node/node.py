@@ -78,7 +78,7 @@ class AgentNode:
         self.gets_done: set[tuple[int, int]] = set()
         self.counters = {"params_sent": 0, "params_received": 0, "params_failed": 0, "params_dropped": 0,
                          "links_dropped_by_peer": 0, "steps_missed": 0, "episodes": 0, "gradient_steps": 0,
-                         "rounds": 0}
+                         "rounds": 0, "rounds_skipped_answers": 0}
         self.verdicts: dict[tuple[int, int], bool] = {}   # (round, neighbour) -> did it get ours
         self.alive_agents: set[int] = set()
         self.current_episode = 0
@@ -257,6 +257,9 @@ class AgentNode:
             query.reply_err(b"bad parameter query")
             query.drop()
             return
+        if self.serving_round < round_k < self.current_episode:
+            self._not_in_round(round_k, requester, query)   # a round this agent skipped (it joined later)
+            return
         if round_k > self.serving_round:
             if len(self.held_queries) >= MAX_HELD_QUERIES:
                 self.rejects.add(ProtocolError(Reject.TOO_LARGE, "too many held queries"), str(query.selector))
@@ -266,6 +269,24 @@ class AgentNode:
             self.held_queries.append((round_k, requester, query))
             return
         self._answer(round_k, requester, query)
+
+    def _not_in_round(self, round_k: int, requester: int, query: zenoh.Query) -> None:
+        """This agent takes no part in round k (it was restarted, or fell behind, and joined a later episode): say
+        so at once, and send the asker the verdict "no link" so that it stops asking instead of waiting for the
+        round timeout."""
+        query.reply_err(f"not in round {round_k}".encode())
+        query.drop()
+        self._send_verdict(requester, round_k, False)
+        self.counters["rounds_skipped_answers"] = self.counters.get("rounds_skipped_answers", 0) + 1
+
+    def release_skipped_rounds(self, episode: int) -> None:
+        """Answer the held queries of rounds before ``episode`` that this agent will never serve."""
+        held, self.held_queries = self.held_queries, []
+        for r, requester, query in held:
+            if self.serving_round < r < episode:
+                self._not_in_round(r, requester, query)
+            else:
+                self.held_queries.append((r, requester, query))
 
     def _answer(self, round_k: int, requester: int, query: zenoh.Query) -> None:
         if round_k < self.serving_round:
@@ -636,7 +657,8 @@ class AgentNode:
             header = _csv_header(csv_path)   # a restarted or resumed agent appends to its own history
             csv_file = open(csv_path, "a", newline="")
             writer = csv.DictWriter(csv_file, fieldnames=header, extrasaction="ignore") if header else None
-            episode = self.send_ready(ack.episode, self.net.start_timeout_s).episode
+            episode = self.current_episode = self.send_ready(ack.episode, self.net.start_timeout_s).episode
+            self.release_skipped_rounds(episode)   # joining later (restarted): rounds before this one are not ours
             while episode < self.run.episodes:
                 # the newest episode start: after a pause, episodes that went by meanwhile are not replayed
                 first = self.wait_for(lambda: next((s for (e, t), s in sorted(self.steps.items(), reverse=True)
@@ -647,6 +669,7 @@ class AgentNode:
                 episode = self.current_episode = first.episode
                 for key in [k for k in self.steps if k[0] < episode]:
                     del self.steps[key]
+                self.release_skipped_rounds(episode)
                 row = self.iterate(episode, first)
                 if writer is None:
                     writer = csv.DictWriter(csv_file, fieldnames=list(row) + [k for k in CSV_LOSSES if k not in row],

@@ -213,12 +213,16 @@ class EnvServer:
 
     def gather(self, episode: int, t: int) -> tuple[np.ndarray, int]:
         """The joint action of step t. An agent that missed a step is not waited for again this episode (it
-        rejoins at the next one), so a frozen or lagging agent costs at most one action timeout per episode."""
+        rejoins at the next one), so a frozen or lagging agent costs at most one action timeout per episode, and
+        a dead one (its liveliness token gone) none."""
         if t == 0:
             self.lagging: set[int] = set()
         expected = [i for i in self.playing
                     if (i in self.alive or episode == self.first_episode) and i not in self.lagging]
-        self.wait_until(lambda: all((episode, t, i) in self.actions for i in expected), self.net.action_timeout_s)
+        # an agent whose liveliness token goes away while we wait (killed) is not waited for any longer
+        self.wait_until(lambda: all((episode, t, i) in self.actions
+                                    or (i not in self.alive and episode != self.first_episode) for i in expected),
+                        self.net.action_timeout_s)
         self.lagging.update(i for i in expected if (episode, t, i) not in self.actions)
         joint = np.zeros((self.run.n_agents, self.act_dim), np.float32)
         missing = 0

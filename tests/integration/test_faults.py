@@ -94,6 +94,16 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     assert int(after[0]["gradient_steps"]) == int(at_checkpoint["gradient_steps"]) + 1
     print(f"agent 1 killed at episode {killed_at}, resumed from the checkpoint of episode {resumed}, "
           f"played again from episode {after[0]['episode']}")
+    # a dead agent is noticed through liveliness: the env server stops waiting for its actions, and its round
+    # neighbours stop waiting for its parameters (a restarted agent says "not in round k" for the rounds it
+    # skipped) - neither an action timeout (2 s) nor a round timeout (1 s) is spent on it
+    by_episode = {int(r["episode"]): r for r in rows(out / "metrics.csv")}
+    assert float(by_episode[killed_at]["episode_s"]) < 1.5, by_episode[killed_at]
+    for i in (0, 2):
+        mine = {int(r["episode"]): r for r in rows(out / f"agent_{i}.csv")}
+        for e in range(killed_at, int(after[0]["episode"]) + 1):
+            if "1" in mine[e]["neighbours"].split(";"):
+                assert float(mine[e]["round_s"]) < 0.9, (i, e, mine[e]["round_s"])
 
     metrics = rows(out / "metrics.csv")
     assert [int(r["episode"]) for r in metrics] == list(range(episodes))
