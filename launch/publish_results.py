@@ -41,7 +41,8 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
-from launch.experiment_plots import ALGO_NAMES, TASK_NAMES, find_runs, plot_figure1, variant_label  # noqa: E402
+from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,  # noqa: E402
+                                    variant_label)
 from launch.plots import read_metrics  # noqa: E402
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
@@ -246,7 +247,11 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
     for folder in sorted(p for p in results.iterdir() if p.is_dir() and p.name != "toy"):
         rows = run_rows(folder)
         if rows:
-            plot_figure1(find_runs([folder]), results / f"{folder.name}.png", smooth_window=smooth_window)
+            if folder.name == "fig1":
+                plot_figure1(find_runs([folder]), results / "fig1.png", smooth_window=smooth_window)
+            else:
+                learning_curves(find_runs([folder]), results / f"{folder.name}.png", smooth_window=smooth_window,
+                                title=f"results/{folder.name} (mean ± std over seeds)")
             summary[folder.name] = rows
             text = replace_block(text, folder.name, runs_markdown(rows))
             say(f"{results / (folder.name + '.png')}: {len(rows)} task/algorithm groups")
