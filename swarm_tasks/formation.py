@@ -88,7 +88,6 @@ def formation_observations(
     ``local`` (the local observation setting of appendix J.5): the agents' mean position is not available to
     any agent, so the last d + 1 entries become the agent's own landmark - p_i and ||landmark - p_i||
     instead of landmark - centroid and its norm. The shape and every other entry are the same."""
-    n_agents = positions_ND.shape[0]
     if local:
         offsets_ND = landmark_D - positions_ND
     else:
