@@ -94,15 +94,27 @@ def play_episode(env, learners, episode: int, seed: int, timing: dict) -> dict:
             "cost": np.array(cost_l, np.float32), "terminated": np.array(term_l, bool)}
 
 
+def consensus_step(learners, round_k: int, seed: int, density: float) -> None:
+    """One synchronous consensus round among in-process learners: G_k = sample_graph(N, k, seed, random,
+    density), Metropolis weights, every learner loads the mix of its own and its neighbours' vectors."""
+    from agent_node.consensus import mix
+    from topology.graph import metropolis_weights, neighbours_of, sample_graph
+    vecs = [lr.consensus_vectors() for lr in learners]
+    adj = sample_graph(len(learners), round_k, seed, "random", density)
+    w = metropolis_weights(adj)
+    for i, lr in enumerate(learners):
+        nbrs, wts, self_w = neighbours_of(adj, w, i)
+        mixed, _ = mix(vecs[i], {j: vecs[j] for j in nbrs}, dict(zip(nbrs, wts.tolist())), self_w)
+        lr.load_consensus_vectors(mixed)
+
+
 def training_iteration(n: int, *, task: str, hidden: int, seed: int, iterations: int, density: float = 0.4,
                        warmup: int = 2) -> dict:
     """N learners one after another in one process: play (every actor acts each step), store, one gradient
     step each, one synchronous consensus round on G_k with Metropolis weights (k = episode). The first
     ``first_training_episode`` episodes only fill the buffers (as in a run); they give the step loop."""
-    from agent_node.consensus import mix
     from agent_node.replay import EpisodeReplay
     from swarm_tasks import make_env
-    from topology.graph import metropolis_weights, neighbours_of, sample_graph
     one_thread()
     learners, cfg, obs_dim, act_dim = make_learners(n, task, hidden, seed)
     env = make_env(task, n_agents=n, max_cycles=EPISODE_LENGTH)
@@ -128,13 +140,7 @@ def training_iteration(n: int, *, task: str, hidden: int, seed: int, iterations:
             learners[i].update(replays[i].sample(cfg.batch_size, rngs[i]))
             updates[i].append(now() - s)
         t2 = now()
-        vecs = [lr.consensus_vectors() for lr in learners]
-        adj = sample_graph(n, e, seed, "random", density)
-        w = metropolis_weights(adj)
-        for i in range(n):
-            nbrs, wts, self_w = neighbours_of(adj, w, i)
-            mixed, _ = mix(vecs[i], {j: vecs[j] for j in nbrs}, dict(zip(nbrs, wts.tolist())), self_w)
-            learners[i].load_consensus_vectors(mixed)
+        consensus_step(learners, e, seed, density)
         t3 = now()
         if e >= prefill + warmup:
             for k, v in zip(("play", "train", "consensus", "total"), (t1 - t0, t2 - t1, t3 - t2, t3 - t0)):

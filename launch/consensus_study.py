@@ -41,12 +41,10 @@ def run_variant(variant: str, n: int, task: str, episodes: int, seed: int, hidde
     import torch
     torch.set_num_threads(1)
     from agent_node.config import LearnerConfig
-    from agent_node.consensus import mix
     from agent_node.learner import Learner
     from agent_node.replay import EpisodeReplay
-    from bench.inprocess import play_episode
+    from bench.inprocess import consensus_step, play_episode
     from swarm_tasks import make_env
-    from topology.graph import metropolis_weights, neighbours_of, sample_graph
 
     env = make_env(task, n_agents=n, max_cycles=25)
     a0 = env.possible_agents[0]
@@ -73,13 +71,7 @@ def run_variant(variant: str, n: int, task: str, episodes: int, seed: int, hidde
                 if len(replays[i]) >= cfg.batch_size:
                     stats.append(learners[i].update(replays[i].sample(cfg.batch_size, rngs[i])))
             if variant != "none" and stats:
-                vecs = [lr.consensus_vectors() for lr in learners]
-                adj = sample_graph(n, e, seed, "random", density)
-                w = metropolis_weights(adj)
-                for i in range(n):
-                    nbrs, wts, self_w = neighbours_of(adj, w, i)
-                    mixed, _ = mix(vecs[i], {j: vecs[j] for j in nbrs}, dict(zip(nbrs, wts.tolist())), self_w)
-                    learners[i].load_consensus_vectors(mixed)
+                consensus_step(learners, e, seed, density)
             row = {"episode": e, "team_return": float(ep["reward"].sum(0).mean()),
                    "team_cost": float(ep["cost"].sum(0).mean()), "alpha": learners[0].alpha,
                    "lambda": learners[0].lam}
