@@ -159,12 +159,14 @@ DROP = zenoh.CongestionControl.DROP
 
 
 def exit_process(status: int) -> None:
-    """End a process main quickly once its sessions are closed and its files written: flush, shut logging down,
-    and ``os._exit``. Interpreter finalization of torch and Zenoh costs ~0.5 s of CPU per process, which at
+    """End a process main quickly once its sessions are closed and its files written: run the atexit handlers,
+    flush, shut logging down, and ``os._exit``. Interpreter finalization of torch and Zenoh costs ~0.5 s of CPU per process, which at
     N = 10 on two cores delays the swarm's exit by seconds."""
+    import atexit
     import logging
     import os
     import sys
+    atexit._run_exitfuncs()   # what the process registered to run at exit (e.g. bench/probe.py's dump) still runs
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
