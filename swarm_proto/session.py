@@ -36,8 +36,9 @@ class NetConfig:
     lease_ms: int = field(default=4000, metadata={"help": "Zenoh link lease; a frozen peer is noticed after ~1 lease"})
     multicast: bool = field(default=False, metadata={"help": "enable multicast scouting"})
     shared_memory: bool = field(default=False, metadata={
-        "help": "Zenoh shared memory between processes on one host (off by default: no measurable speed-up here, "
-                "and every peer's 16 MiB pool counts in each agent's RSS; never across network namespaces)"})
+        "help": "Zenoh shared memory between processes on one host (off by default: the training iteration was no "
+                "faster with it here, and every peer's 16 MiB pool counts in each agent's RSS; never across "
+                "network namespaces)"})
     zenoh_config: str = field(default="", metadata={
         "help": "a Zenoh JSON5 config file whose settings win; '{name}' in the path becomes the process's name "
                 "(env_server, topology, agent_3, central), e.g. for per-agent certificates"})
@@ -160,8 +161,8 @@ DROP = zenoh.CongestionControl.DROP
 
 def exit_process(status: int) -> None:
     """End a process main quickly once its sessions are closed and its files written: run the atexit handlers,
-    flush, shut logging down, and ``os._exit``. Interpreter finalization of torch and Zenoh costs ~0.5 s of CPU per process, which at
-    N = 10 on two cores delays the swarm's exit by seconds."""
+    flush, shut logging down, and ``os._exit``. Interpreter finalization of torch and Zenoh costs ~0.5 s of CPU
+    per process, which at N = 10 on two cores delays the swarm's exit by seconds."""
     import atexit
     import logging
     import os
