@@ -56,11 +56,13 @@ def _start_and_wait(tmp_path, episodes=400):
     ctx = swarm(out, "--agents", "3", "--episodes", str(episodes), *FAST)
     proc = ctx.__enter__()
     wait_for_file(out / "pids.json", 60, proc)
-    pids = json.loads((out / "pids.json").read_text())
     deadline = time.monotonic() + 120
     while not ((out / "metrics.csv").exists() and len(rows(out / "metrics.csv")) >= 2):
         assert proc.poll() is None and time.monotonic() < deadline, launcher_log(out)
         time.sleep(0.05)
+    # read once every process is up: the launcher rewrites pids.json as it starts each one
+    pids = json.loads((out / "pids.json").read_text())
+    assert sorted(pids) == ["agent_0", "agent_1", "agent_2", "env_server", "topology"], pids
     return out, ctx, proc, pids
 
 
