@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import shutil
 import sys
@@ -43,6 +42,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,  # noqa: E402
                                     variant_label)
+from bench.common import machine  # noqa: E402
 from launch.plots import read_metrics  # noqa: E402
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
@@ -60,19 +60,7 @@ class PublishError(ValueError):
 
 
 # --- collect -----------------------------------------------------------------------------------------------------
-def machine() -> dict:
-    model = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"cpu": model, "cores": len(os.sched_getaffinity(0))}
-
-
-def run_info(run_dir: Path) -> dict:
+def run_info(run_dir: Path, host: dict) -> dict:
     metrics = read_metrics(run_dir / "metrics.csv")
     log = run_dir / "run_swarm.log"
     walls = [float(w) for w in WALL_RE.findall(log.read_text())] if log.exists() else []
@@ -80,7 +68,7 @@ def run_info(run_dir: Path) -> dict:
     return {"episodes_done": int(len(metrics.get("episode", []))), "episodes_planned": int(exp["config"]["M"]),
             "attempt_wall_s": walls, "wall_s": float(sum(walls)),
             "episode_s_sum": float(np.sum(metrics["episode_s"])) if "episode_s" in metrics else None,
-            "machine": machine()}
+            "machine": host}
 
 
 def collect(sources: list[Path], out: Path, say=print, variant: dict | None = None) -> list[Path]:
@@ -88,6 +76,7 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
     <task>/<label>/seed<k> layout. ``variant`` (settings such as {"mix_targets": False}) is recorded in the copy's
     experiment.json as the run's variant, for a run made before the setting had a flag; it joins the label."""
     written = []
+    host = machine()   # bench/common.py: CPU model, cores, memory, versions; the same for every run copied
     for source in sources:
         source = Path(source)
         if not source.exists():
@@ -108,7 +97,7 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
                 if (run_dir / name).exists():
                     shutil.copy2(run_dir / name, dest / name)
             (dest / "experiment.json").write_text(json.dumps(exp, indent=2) + "\n")
-            info = run_info(run_dir)
+            info = run_info(run_dir, host)
             (dest / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
             say(f"{dest}: {info['episodes_done']}/{info['episodes_planned']} episodes, "
                 f"{info['wall_s'] / 3600:.2f} h of launcher wall time")
