@@ -15,10 +15,11 @@ run_swarm.log, the machine). Checkpoints, replay buffers and logs stay behind.
                     other folder of run folders in results/ (e.g. results/ablation_targets/)
     fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv, launch/toy_study.py)
     summary.json    the numbers of the tables below
-    README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1`` and
-                    the other run-folder folders by name, ``toy``): per task and algorithm the final return and final cost (mean over the last 10% of
-                    the episodes each run did, then mean ± std over seeds), the threshold b̄, and whether the
-                    constraint holds; the prose around the blocks is left as it is
+    README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1`` and the
+                    other run-folder folders by name, ``toy``): per task and algorithm the final return and final
+                    cost (mean over the last 10% of the episodes each run did, then mean ± std over seeds), the
+                    threshold b̄, whether the constraint holds, and the share of the final episodes that met it
+                    on their own; the prose around the blocks is left as it is
 
     python launch/publish_results.py report results
 
@@ -113,6 +114,13 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
     return float(np.mean(values[-k:]))
 
 
+def tail_share_within(costs: np.ndarray, threshold: float, fraction: float = TAIL_FRACTION) -> float:
+    """The share of the final episodes whose own cost is at most the threshold (the constraint bounds the
+    expected cost; this says how often a single episode met it)."""
+    k = max(1, int(round(fraction * len(costs))))
+    return float(np.mean(np.asarray(costs[-k:]) <= threshold))
+
+
 def run_rows(folder: Path) -> list[dict]:
     runs = [r for r in find_runs([folder]) if len(r.metrics.get("episode", []))]
     groups: dict[tuple[str, str], list] = {}
@@ -143,6 +151,8 @@ def run_rows(folder: Path) -> list[dict]:
             "cost_threshold": threshold,
             "holds": None if threshold is None else bool(cost.mean() <= threshold),
             "seeds_within": None if threshold is None else int(np.sum(cost <= threshold)),
+            "episodes_within": None if threshold is None else float(np.mean(
+                [tail_share_within(r.metrics["team_cost"], threshold) for r in rs])),
             "wall_h": [round(i["wall_s"] / 3600, 3) if i.get("wall_s") else None for i in infos],
         })
     return rows
@@ -150,7 +160,8 @@ def run_rows(folder: Path) -> list[dict]:
 
 def runs_markdown(rows: list[dict]) -> str:
     lines = ["| task | algorithm | seeds | episodes | final return | final cost | b̄ | cost − b̄ | constraint holds | "
-             "seeds within b̄ | wall time per run (h) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "seeds within b̄ | final episodes within b̄ | wall time per run (h) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         done = sorted(set(r["episodes"]))
         planned = sorted({p for p in r["episodes_planned"] if p})
@@ -161,11 +172,12 @@ def runs_markdown(rows: list[dict]) -> str:
         name = ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
         within = "n/a" if r["seeds_within"] is None else f"{r['seeds_within']}/{len(r['seeds'])}"
         threshold = "n/a" if r["cost_threshold"] is None else format(r["cost_threshold"], "g")
+        share = "n/a" if r.get("episodes_within") is None else f"{100 * r['episodes_within']:.0f}%"
         margin = "n/a" if r["cost_threshold"] is None else f"{r['final_cost_mean'] - r['cost_threshold']:+.3f}"
         lines.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {len(r['seeds'])} | {episodes} | "
                      f"{r['final_return_mean']:.2f} ± {r['final_return_std']:.2f} | "
                      f"{r['final_cost_mean']:.3f} ± {r['final_cost_std']:.3f} | "
-                     f"{threshold} | {margin} | {holds} | {within} | {walls} |")
+                     f"{threshold} | {margin} | {holds} | {within} | {share} | {walls} |")
     return "\n".join(lines) + "\n"
 
 

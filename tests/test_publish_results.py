@@ -69,6 +69,7 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     # last 10% of 20 episodes = episodes 18, 19: returns 18.5 (seed 0) and 19.5 (seed 1)
     assert er["final_return_mean"] == pytest.approx(19.0) and er["final_return_std"] == pytest.approx(0.5)
     assert er["final_cost_mean"] == pytest.approx(2.0) and er["holds"] is True and er["seeds_within"] == 1
+    assert er["episodes_within"] == pytest.approx(0.5)   # seed 0 (cost 1.5) always within 2, seed 1 (2.5) never
     dac = by_algo["dac-er"]
     assert dac["episodes"] == [10] and dac["final_return_mean"] == pytest.approx(4.0)   # episode 9 - 5
     assert dac["holds"] is False and dac["wall_h"] == [1.0]
@@ -78,8 +79,8 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert toy["unconstrained"]["holds"] is False
     text = (results / "README.md").read_text()
     assert text.startswith("# Our results\n\nprose\n") and "more prose" in text and "\nold\n" not in text
-    assert "| Formation | DPDAC-ER | 2 | 20 | 19.00 ± 0.50 | 2.000 ± 0.500 | 2 | +0.000 | yes | 1/2 | 1.00, 1.00 |" in text
-    assert "| Formation | DAC-ER | 1 | 10 of 20 | 4.00 ± 0.00 | 4.000 ± 0.000 | 2 | +2.000 | **no** | 0/1 | 1.00 |" in text
+    assert "| Formation | DPDAC-ER | 2 | 20 | 19.00 ± 0.50 | 2.000 ± 0.500 | 2 | +0.000 | yes | 1/2 | 50% | 1.00, 1.00 |" in text
+    assert "| Formation | DAC-ER | 1 | 10 of 20 | 4.00 ± 0.00 | 4.000 ± 0.000 | 2 | +2.000 | **no** | 0/1 | 0% | 1.00 |" in text
     assert "<!-- generated:toy -->" in text
     for png in ("fig1.png", "fig3.png"):
         assert (results / png).stat().st_size > 20_000
