@@ -230,9 +230,14 @@ def learning_curves(runs: Iterable[RunInfo] | Iterable[Path], out_png: Path, **k
 
 # --- the paper's figures (each takes its run folders and writes a PNG) ----------------------------------------
 def plot_figure1(runs, out_png: Path, smooth_window: int | None = None) -> Path:
-    """Figure 1: five algorithms on Aggregation, Swapping and Formation."""
+    """Figure 1: the paper's five algorithms on Aggregation, Swapping and Formation (the title counts the
+    algorithms and tasks the runs hold, so a partial grid is not labelled as the whole figure)."""
+    runs = as_runs(runs)
+    algos = len({r.label for r in runs})
+    tasks = len({r.task for r in runs})
+    what = f"{algos} algorithm{'s' if algos != 1 else ''} on {tasks} task{'s' if tasks != 1 else ''}"
     return learning_curves(runs, out_png, smooth_window=smooth_window,
-                           title="Figure 1: learning curves of five algorithms (mean ± std over seeds)")
+                           title=f"Figure 1: learning curves of {what} (mean ± std over seeds)")
 
 
 def plot_communication(runs, out_png: Path, smooth_window: int | None = None) -> Path:
