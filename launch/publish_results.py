@@ -114,15 +114,9 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
     return float(np.mean(values[-k:]))
 
 
-def tail_share_within(costs: np.ndarray, threshold: float, fraction: float = TAIL_FRACTION) -> float:
-    """The share of the final episodes whose own cost is at most the threshold (the constraint bounds the
-    expected cost; this says how often a single episode met it)."""
-    k = max(1, int(round(fraction * len(costs))))
-    return float(np.mean(np.asarray(costs[-k:]) <= threshold))
-
-
-def run_rows(folder: Path) -> list[dict]:
-    runs = [r for r in find_runs([folder]) if len(r.metrics.get("episode", []))]
+def run_rows(runs: list) -> list[dict]:
+    """The table rows of a folder's runs (``find_runs``), one per task and label, over its seeds."""
+    runs = [r for r in runs if len(r.metrics.get("episode", []))]
     groups: dict[tuple[str, str], list] = {}
     for r in runs:
         groups.setdefault((r.task, r.label), []).append(r)
@@ -151,8 +145,9 @@ def run_rows(folder: Path) -> list[dict]:
             "cost_threshold": threshold,
             "holds": None if threshold is None else bool(cost.mean() <= threshold),
             "seeds_within": None if threshold is None else int(np.sum(cost <= threshold)),
+            # the share of the final episodes whose own cost met b̄ (the constraint bounds the expected cost)
             "episodes_within": None if threshold is None else float(np.mean(
-                [tail_share_within(r.metrics["team_cost"], threshold) for r in rs])),
+                [tail_mean(np.asarray(r.metrics["team_cost"]) <= threshold) for r in rs])),
             "wall_h": [round(i["wall_s"] / 3600, 3) if i.get("wall_s") else None for i in infos],
         })
     return rows
@@ -246,12 +241,13 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
     readme = results / "README.md"
     text = readme.read_text() if readme.exists() else "# Results\n"
     for folder in sorted(p for p in results.iterdir() if p.is_dir() and p.name != "toy"):
-        rows = run_rows(folder)
+        runs = find_runs([folder])
+        rows = run_rows(runs)
         if rows:
             if folder.name == "fig1":
-                plot_figure1(find_runs([folder]), results / "fig1.png", smooth_window=smooth_window)
+                plot_figure1(runs, results / "fig1.png", smooth_window=smooth_window)
             else:
-                learning_curves(find_runs([folder]), results / f"{folder.name}.png", smooth_window=smooth_window,
+                learning_curves(runs, results / f"{folder.name}.png", smooth_window=smooth_window,
                                 title=f"results/{folder.name} (mean ± std over seeds)")
             summary[folder.name] = rows
             text = replace_block(text, folder.name, runs_markdown(rows))
