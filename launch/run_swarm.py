@@ -293,8 +293,9 @@ def main(argv: list[str] | None = None) -> int:
     board = TensorBoardMirror(out)
     if not board.enabled:
         log.info("tensorboard is not installed: no event files, the CSV files only (pip install tensorboard)")
+    board.start(every_s=5.0)
     status = 0
-    last_print = last_board = 0.0
+    last_print = 0.0
     try:
         while True:
             bad = swarm.failed()
@@ -324,9 +325,6 @@ def main(argv: list[str] | None = None) -> int:
                 if line:
                     log.info(line)
                 last_print = time.monotonic()
-            if board.enabled and time.monotonic() - last_board > 5.0:
-                board.poll()
-                last_board = time.monotonic()
             time.sleep(0.1)
     except KeyboardInterrupt:
         log.warning("interrupted: stopping every process")

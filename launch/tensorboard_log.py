@@ -1,8 +1,9 @@
 """TensorBoard event files mirroring a run's CSV files, when the ``tensorboard`` package is installed.
 
 The CSV files stay the record; the event files are a view of them for people who like TensorBoard.
-``launch/run_swarm.py`` keeps the mirror up to date while it runs (every few seconds it appends the CSV rows
-written since its last look), so ``tensorboard --logdir RUN_DIR/tensorboard`` shows a run as it trains.
+``launch/run_swarm.py`` keeps the mirror up to date while it runs (a background thread appends, every few
+seconds, the CSV rows written since its last look, so that importing TensorBoard and writing events never
+delays the launcher's supervision or its fault injection), so ``tensorboard --logdir RUN_DIR/tensorboard`` shows a run as it trains.
 The agents and the env server never import TensorBoard: only the launcher does.
 
     RUN_DIR/tensorboard/swarm/      every numeric column of metrics.csv (team return and cost, λ and α per
@@ -24,6 +25,7 @@ import logging
 import math
 import shutil
 import sys
+import threading
 from pathlib import Path
 
 log = logging.getLogger("tensorboard_log")
@@ -71,7 +73,8 @@ class _Tail:
 
 
 class TensorBoardMirror:
-    """Appends a run folder's new CSV rows to its event files on every ``poll()``; ``close()`` at the end."""
+    """Appends a run folder's new CSV rows to its event files on every ``poll()`` (or every ``every_s`` on a
+    background thread after ``start()``); ``close()`` at the end writes the last rows."""
 
     def __init__(self, run_dir: Path, *, enabled: bool | None = None):
         self.run_dir = Path(run_dir)
@@ -80,6 +83,8 @@ class TensorBoardMirror:
         self.tails: dict[str, _Tail] = {}
         self.writers: dict[str, object] = {}
         self.scalars = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
         if self.enabled:
             shutil.rmtree(self.root, ignore_errors=True)     # a mirror of the CSVs, rebuilt from them
 
@@ -114,7 +119,27 @@ class TensorBoardMirror:
         self.scalars += written
         return written
 
+    def start(self, every_s: float = 5.0) -> None:
+        """Poll on a daemon thread every ``every_s`` seconds until ``close()``."""
+        if not self.enabled or self._thread is not None:
+            return
+
+        def loop() -> None:
+            while not self._stop.wait(every_s):
+                try:
+                    self.poll()
+                except Exception as exc:  # a view of the CSVs must never take the launcher down
+                    log.warning("tensorboard mirror stopped: %s", exc)
+                    return
+
+        self._thread = threading.Thread(target=loop, name="tensorboard-mirror", daemon=True)
+        self._thread.start()
+
     def close(self) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
         if self.enabled:
             self.poll()
         for writer in self.writers.values():

@@ -70,8 +70,9 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     out = tmp_path / "run"
     every = 5
     episodes = 120
+    pause_at = 70   # late enough that agent 1 is back from its restart: only agent 2 is missing in the pause
     rc = run(out, "--agents", "3", "--episodes", str(episodes), "--checkpoint-every", str(every), *QUICK_TIMEOUTS,
-             "--fault", "kill_agent:agent=1,at=12,restart_after=0.5", "--fault", "pause_agent:agent=2,at=40,for=3",
+             "--fault", "kill_agent:agent=1,at=12,restart_after=0.5", "--fault", f"pause_agent:agent=2,at={pause_at},for=3",
              *[f for f in FAST if f not in ("--checkpoint-every", "0")])
     assert rc == 0, launcher_log(out)
     faults = rows(out / "faults.csv")
@@ -108,7 +109,7 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     metrics = rows(out / "metrics.csv")
     assert [int(r["episode"]) for r in metrics] == list(range(episodes))
     assert [int(r["episode"]) for r in rows(out / "agent_0.csv")] == list(range(episodes))   # never disturbed
-    resumed2 = [int(r["episode"]) for r in rows(out / "agent_2.csv") if int(r["episode"]) > 40]
+    resumed2 = [int(r["episode"]) for r in rows(out / "agent_2.csv") if int(r["episode"]) > pause_at]
     assert resumed2 and resumed2[-1] == episodes - 1, "the paused agent did not come back"
     # nobody waited past its timeouts: a round is bounded by topology + round + verdict grace, an episode by the
     # lease (a paused agent is only noticed after one lease) plus a round
@@ -116,10 +117,19 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     for i in (0, 1):
         assert max(float(r["round_s"]) for r in rows(out / f"agent_{i}.csv")) < round_bound
     assert max(float(r["episode_s"]) for r in metrics) < 2.0 + round_bound + 2.0
-    paused = [r for r in metrics if 41 <= int(r["episode"]) <= 43]
-    assert any(int(r["agents_ready"]) == 2 for r in paused), "the others waited for the paused agent"
+    # the pause came at its episode (the launcher's supervision is never held up, e.g. by the TensorBoard mirror)
+    stopped = int(next(f["episode"] for f in faults if f["action"] == "SIGSTOP"))
+    continued = int(next(f["episode"] for f in faults if f["action"] == "SIGCONT"))
+    assert pause_at <= stopped <= pause_at + 10, faults
+    # the others did not wait for the paused agent: they played episodes without it while it was stopped
+    played2 = {int(r["episode"]) for r in rows(out / "agent_2.csv")}
+    missed = [e for e in range(stopped, continued + 1) if e not in played2]
+    ready = [int(by_episode[e]["agents_ready"]) for e in missed]
+    # the first and last missed episodes may count it at their barrier (it stopped or came back during them)
+    assert len(missed) >= 2 and 2 in ready and set(ready[1:-1]) <= {2}, (missed, ready)
     assert int(metrics[-1]["agents_ready"]) == 3
-    print(f"agent 2 paused at episode 40 for 3 s, played again from episode {resumed2[0]}")
+    print(f"agent 2 paused at episode {stopped} for 3 s (continued at {continued}), missed episodes {missed}, "
+          f"played again from episode {resumed2[0]}")
 
 
 def test_env_server_and_topology_restarts_are_survived(tmp_path):
