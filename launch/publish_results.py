@@ -4,7 +4,8 @@ Two steps. ``collect`` copies, from run folders, what a reader needs and git can
 episode: team return and cost, λ and α per agent, losses, disagreement, timings), ``config.json`` (every
 resolved setting) and ``experiment.json`` (the grid's entry: the config in the paper's names and the exact
 run_swarm flags), plus ``run_info.json`` (episodes done, the wall time of each launcher attempt read from
-run_swarm.log, the machine). Checkpoints, replay buffers and logs stay behind.
+run_swarm.log, the machine). Checkpoints, replay buffers and logs stay behind. The CSV's numbers are copied
+with 7 significant digits (float32 parameters carry no more; it halves the files), integers as they are.
 
     python launch/publish_results.py collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
 
@@ -29,6 +30,7 @@ next to it); the table also counts the seeds whose own final cost is at most b̄
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import re
 import shutil
@@ -47,6 +49,7 @@ from bench.common import machine  # noqa: E402
 from launch.plots import read_metrics  # noqa: E402
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
+CSV_DIGITS = 7
 TAIL_FRACTION = 0.1
 TOY_VARIANTS = ("dpdac", "centralized", "unconstrained")
 TOY_NAMES = {"dpdac": "DPDAC (decentralized, linear)", "centralized": "DPDAC, centralized",
@@ -72,6 +75,27 @@ def run_info(run_dir: Path, host: dict) -> dict:
             "machine": host}
 
 
+def _rounded(cell: str, digits: int) -> str:
+    try:
+        int(cell)
+        return cell
+    except ValueError:
+        pass
+    try:
+        return format(float(cell), f".{digits}g")
+    except ValueError:
+        return cell
+
+
+def copy_csv_rounded(src: Path, dst: Path, digits: int = CSV_DIGITS) -> None:
+    """Copy a CSV file with every non-integer number written to ``digits`` significant digits."""
+    with open(src, newline="") as fin, open(dst, "w", newline="") as fout:
+        reader, writer = csv.reader(fin), csv.writer(fout, lineterminator="\n")
+        writer.writerow(next(reader, []))
+        for row in reader:
+            writer.writerow([_rounded(cell, digits) for cell in row])
+
+
 def collect(sources: list[Path], out: Path, say=print, variant: dict | None = None) -> list[Path]:
     """Copy every run folder (one with metrics.csv and experiment.json) below ``sources`` into ``out``, in the
     <task>/<label>/seed<k> layout. ``variant`` (settings such as {"mix_targets": False}) is recorded in the copy's
@@ -95,7 +119,9 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
             dest = out / exp["task"] / exp["label"] / f"seed{exp['seed']}"
             dest.mkdir(parents=True, exist_ok=True)
             for name in RUN_FILES:
-                if (run_dir / name).exists():
+                if name.endswith(".csv"):
+                    copy_csv_rounded(run_dir / name, dest / name)
+                elif (run_dir / name).exists():
                     shutil.copy2(run_dir / name, dest / name)
             (dest / "experiment.json").write_text(json.dumps(exp, indent=2) + "\n")
             info = run_info(run_dir, host)

@@ -21,9 +21,9 @@ def fake_run(grid: Path, task: str, algo: str, seed: int, episodes: int, ret_off
     d.mkdir(parents=True)
     with open(d / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["episode", "team_return", "team_cost", "episode_s"])
+        w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean", "loss_actor_mean"])
         for e in range(episodes):
-            w.writerow([e, e + ret_offset, cost, 0.5])
+            w.writerow([e, e + ret_offset, cost, 0.5, 1.6487212181091309, "" if e == 0 else -1.25e-05])
     (d / "config.json").write_text(json.dumps({"run": {"task": task, "seed": seed}}))
     (d / "experiment.json").write_text(json.dumps({
         "task": task, "algo": algo, "seed": seed, "label": algo, "overrides": {},
@@ -58,6 +58,10 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     copied = results / "fig1" / "formation" / "dpdac-er" / "seed0"
     assert sorted(p.name for p in copied.iterdir()) == ["config.json", "experiment.json", "metrics.csv",
                                                         "run_info.json"]      # no checkpoints, no logs
+    with open(copied / "metrics.csv", newline="") as f:
+        first, second = list(csv.reader(f))[1:3]
+    assert first == ["0", "0", "1.5", "0.5", "1.648721", ""]           # 7 significant digits, ints as they are
+    assert second == ["1", "1", "1.5", "0.5", "1.648721", "-1.25e-05"]
     info = json.loads((copied / "run_info.json").read_text())
     assert info["episodes_done"] == 20 and info["wall_s"] == 3600.0 and info["episode_s_sum"] == 10.0
     shutil.rmtree(grid)                                  # the report needs nothing but results/
