@@ -28,7 +28,7 @@ from agent_node.consensus import Sketch, mix
 from agent_node.learner import Learner
 from agent_node.replay import EpisodeReplay
 from swarm_proto import keys
-from swarm_proto.config import RunConfig, read_section
+from swarm_proto.config import RunConfig, read_section, settings_differences, shared_settings
 from swarm_proto.messages import (Ack, Action, Control, Neighbours, Params, ProtocolError, Ready, Reject,
                                   RejectCounter, Reward, Step, Verdict, check_index, check_shape, decode, encode)
 from swarm_proto.session import BLOCK, Deadline, Inbox, NetConfig, exit_process, open_session
@@ -37,6 +37,9 @@ log = logging.getLogger("agent")
 OVERTAKEN = object()    # a later episode started while we waited for a step of this one
 RETRY_S = 0.02          # pause before re-asking a queryable that was not (yet) reachable
 MAX_HELD_QUERIES = 64   # parameter queries held for a future round, at most
+
+
+ENV_RESTARTED = "env restarted"
 
 
 class Stopped(Exception):
@@ -53,9 +56,12 @@ class RoundReport:
 
 
 class AgentNode:
-    def __init__(self, run: RunConfig, net: NetConfig, cfg: LearnerConfig, agent: int | None, linear_cfg=None):
-        """``agent`` None: the central learner, acting for every agent (masac, masac-lag)."""
+    def __init__(self, run: RunConfig, net: NetConfig, cfg: LearnerConfig, agent: int | None, linear_cfg=None,
+                 settings: dict | None = None):
+        """``agent`` None: the central learner, acting for every agent (masac, masac-lag). ``settings``: the run's
+        shared settings (``shared_settings(config.json)``); the agent refuses a run whose env server has others."""
         self.run, self.net, self.cfg, self.linear_cfg = run, net, cfg, linear_cfg
+        self.settings = settings
         self.spec = algo(cfg.algo)
         self.agent = -1 if agent is None else agent
         self.acting_for = list(range(run.n_agents)) if agent is None else [agent]
@@ -81,6 +87,8 @@ class AgentNode:
                          "rounds": 0, "rounds_skipped_answers": 0}
         self.verdicts: dict[tuple[int, int], bool] = {}   # (round, neighbour) -> did it get ours
         self.alive_agents: set[int] = set()
+        self.env_tokens = 0    # env server liveliness tokens seen appear: one more is a (re)started env server
+        self.env_tokens_at_ready = 0
         self.current_episode = 0
         self.learner = None
         self.replay: EpisodeReplay | None = None
@@ -107,6 +115,10 @@ class AgentNode:
             self._on_param_query(obj)
             return True
         key = str(obj.key_expr)
+        if tag == "env_alive":
+            if obj.kind == zenoh.SampleKind.PUT:
+                self.env_tokens += 1
+            return True
         if tag == "alive":
             try:
                 j = keys.parse_alive_agent(self.rid, key)
@@ -185,6 +197,18 @@ class AgentNode:
                                           indirect=False)
         self.session.get(selector, handler, payload=payload, timeout=timeout_s, congestion_control=BLOCK)
 
+    @staticmethod
+    def read_spec(ack: Ack) -> Ack:
+        """A spec reply whose settings are not a JSON map of sections is rejected like any malformed message."""
+        if ack.settings:
+            try:
+                theirs = json.loads(ack.settings)
+            except ValueError:
+                theirs = None
+            if not isinstance(theirs, dict) or not all(isinstance(v, dict) for v in theirs.values()):
+                raise ProtocolError(Reject.FIELD, "field 'settings' is not a JSON map of config sections")
+        return ack
+
     def ask(self, selector: str, tag_key, decode_reply, timeout_s: float, payload: bytes | None = None,
             per_try_s: float | None = None):
         """A get, retried until an ok reply decodes or the timeout passes; the decoded reply or None. A get already
@@ -221,6 +245,7 @@ class AgentNode:
 
     def send_ready(self, episode: int, timeout_s: float) -> Ack:
         """Report ready for ``episode`` for every agent this process acts for (one get each)."""
+        self.env_tokens_at_ready = self.env_tokens
         digest = self.digest()
         ack = None
         for j in self.acting_for:
@@ -564,7 +589,9 @@ class AgentNode:
     def declare(self) -> list:
         rid = self.rid
         decls = [self.session.declare_subscriber(keys.env_step(rid), self.inbox.callback("step")),
-                 self.session.declare_subscriber(keys.env_control(rid), self.inbox.callback("control"))]
+                 self.session.declare_subscriber(keys.env_control(rid), self.inbox.callback("control")),
+                 self.session.liveliness().declare_subscriber(keys.alive(rid, "env"), self.inbox.callback("env_alive"),
+                                                              history=True)]
         for j in self.acting_for:
             decls.append(self.session.declare_subscriber(keys.agent_reward(rid, j), self.inbox.callback("reward")))
         if self.spec.decentralized:
@@ -647,10 +674,15 @@ class AgentNode:
         csv_file = None
         try:
             decls = self.declare()
-            ack = self.ask(keys.env_spec(self.rid), ("spec",), lambda b: decode(b, Ack, self.rid, "env"),
+            ack = self.ask(keys.env_spec(self.rid), ("spec",), lambda b: self.read_spec(decode(b, Ack, self.rid, "env")),
                            self.net.start_timeout_s, per_try_s=2.0)
             if ack is None:
                 raise Stopped(f"no env server answered within {self.net.start_timeout_s} s")
+            if self.settings and ack.settings:
+                differ = settings_differences(self.settings, json.loads(ack.settings))
+                if differ:
+                    raise Stopped("this host's run settings differ from the env server's (launch every host with "
+                                  "the same run flags, docs/multi-host.md): " + "; ".join(differ))
             self.build(ack)
             decls += self.announce()
             csv_path = self.out / f"{self.name}.csv"
@@ -660,12 +692,19 @@ class AgentNode:
             episode = self.current_episode = self.send_ready(ack.episode, self.net.start_timeout_s).episode
             self.release_skipped_rounds(episode)   # joining later (restarted): rounds before this one are not ours
             while episode < self.run.episodes:
-                # the newest episode start: after a pause, episodes that went by meanwhile are not replayed
+                # the newest episode start: after a pause, episodes that went by meanwhile are not replayed; or an
+                # env server that came up after ours acknowledged our ready (it was killed and restarted while
+                # waiting for the others): it never got that ready and waits for it
                 first = self.wait_for(lambda: next((s for (e, t), s in sorted(self.steps.items(), reverse=True)
-                                                    if t == 0 and e >= episode), None),
+                                                    if t == 0 and e >= episode), None)
+                                      or (ENV_RESTARTED if self.env_tokens > self.env_tokens_at_ready else None),
                                       self.net.start_timeout_s, f"start of episode {episode}")
                 if first is None:
                     raise Stopped(f"no episode started within {self.net.start_timeout_s} s")
+                if first is ENV_RESTARTED:
+                    log.info("%s: a new env server is up; ready for episode %d again", self.name, episode)
+                    self.send_ready(episode, self.net.start_timeout_s)
+                    continue
                 episode = self.current_episode = first.episode
                 for key in [k for k in self.steps if k[0] < episode]:
                     del self.steps[key]
@@ -758,7 +797,8 @@ def main(argv: list[str] | None = None) -> int:
     if spec.linear:
         from agent_node.linear import LinearConfig
         linear_cfg = read_section(args.config, "linear", LinearConfig)
-    return AgentNode(run, net, cfg, None if args.central else args.agent_id, linear_cfg=linear_cfg).run_forever()
+    return AgentNode(run, net, cfg, None if args.central else args.agent_id, linear_cfg=linear_cfg,
+                     settings=shared_settings(args.config)).run_forever()
 
 
 if __name__ == "__main__":

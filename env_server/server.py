@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import importlib
 import json
 import logging
@@ -27,7 +28,7 @@ from zenoh import SampleKind
 
 from agent_node.consensus import disagreement
 from swarm_proto import keys
-from swarm_proto.config import RunConfig, read_section
+from swarm_proto.config import RunConfig, read_section, shared_settings
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Reward, Step,
                                   check_shape, decode, encode)
 from swarm_proto.session import BLOCK, DROP, Deadline, Inbox, NetConfig, exit_process, open_session
@@ -85,8 +86,10 @@ def make_task(run: RunConfig, env_cfg: EnvConfig):
 
 
 class EnvServer:
-    def __init__(self, run: RunConfig, net: NetConfig, env_cfg: EnvConfig, env=None):
+    def __init__(self, run: RunConfig, net: NetConfig, env_cfg: EnvConfig, env=None, settings: dict | None = None):
+        """``settings``: the run's shared settings (``shared_settings(config.json)``), sent to joining agents."""
         self.run, self.net, self.rid = run, net, run.run_id
+        self.settings_json = json.dumps(settings, sort_keys=True) if settings else ""
         self.env = env if env is not None else make_task(run, env_cfg)
         self.agents = list(self.env.possible_agents)
         if len(self.agents) != run.n_agents:
@@ -128,7 +131,8 @@ class EnvServer:
                 log.warning("agent %d left", agent)
             return
         if tag == "spec":
-            obj.reply(keys.env_spec(self.rid), encode(self.ack(), self.rid, "env"), congestion_control=BLOCK)
+            spec = dataclasses.replace(self.ack(), settings=self.settings_json)
+            obj.reply(keys.env_spec(self.rid), encode(spec, self.rid, "env"), congestion_control=BLOCK)
             obj.drop()
             return
         payload = obj.payload.to_bytes() if obj.payload is not None else b""
@@ -378,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
     run.resume = run.resume or args.resume
     net = read_section(args.config, "net", NetConfig)
     env_cfg = read_section(args.config, "env", EnvConfig)
-    return EnvServer(run, net, env_cfg).serve()
+    return EnvServer(run, net, env_cfg, settings=shared_settings(args.config)).serve()
 
 
 if __name__ == "__main__":

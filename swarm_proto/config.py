@@ -125,6 +125,38 @@ def read_section(path: Path, section: str, cls: type[T]) -> T:
     return build(cls, data[section], where=f"{path}:{section}")
 
 
+# Settings one process may choose for itself alone: its folder, its host's addresses and ports, how it uses
+# shared memory, how long it waits to start, the loss injected at its own input, how often it checkpoints.
+# Every other resolved setting must be the same for every process of a run (hosts launched with different flags
+# would train on different tasks, networks or graphs): agents compare theirs with the env server's on joining.
+HOST_SETTINGS = {
+    "run": {"out_dir", "resume"},
+    "net": {"agent_port_base", "connect", "listen", "multicast", "rendezvous", "shared_memory", "start_timeout_s",
+            "transport_loss", "zenoh_config"},
+    "learner": {"checkpoint_every", "checkpoint_buffer_episodes"},
+}
+
+
+def shared_settings(path: Path) -> dict[str, dict[str, Any]]:
+    """The settings of a config.json that every process of the run must share (all but HOST_SETTINGS)."""
+    with open(path) as fh:
+        data = json.load(fh)
+    return {section: {k: v for k, v in values.items() if k not in HOST_SETTINGS.get(section, ())}
+            for section, values in data.items() if isinstance(values, dict)}
+
+
+def settings_differences(mine: dict[str, dict[str, Any]], theirs: dict[str, dict[str, Any]],
+                         limit: int = 6) -> list[str]:
+    """``["learner.hidden: 64 here, 256 there", ...]`` for every shared setting that differs (first ``limit``)."""
+    out = []
+    for section in sorted(set(mine) | set(theirs)):
+        a, b = mine.get(section, {}), theirs.get(section, {})
+        for key in sorted(set(a) | set(b)):
+            if a.get(key, "<unset>") != b.get(key, "<unset>"):
+                out.append(f"{section}.{key}: {a.get(key, '<unset>')!r} here, {b.get(key, '<unset>')!r} there")
+    return out[:limit] + ([f"... and {len(out) - limit} more"] if len(out) > limit else [])
+
+
 BUILTIN_TASKS = ("aggregation", "swapping", "formation", "formation3d", "toy")
 
 

@@ -139,15 +139,19 @@ class Ready:
 @dataclass(frozen=True)
 class Ack:
     """Env server -> agent: reply to a spec query or a Ready, with the episode the server will start next
-    and the spec of the served task (agents size their networks from it, so any ParallelEnv can be served)."""
+    and the spec of the served task (agents size their networks from it, so any ParallelEnv can be served).
+    A spec reply also carries, in ``settings``, the env server's shared settings as JSON (config.json without
+    the per-host ones): a joining agent whose own differ names them and stops. Ready replies leave it empty."""
 
     TYPE: ClassVar[str] = "ack"
-    FIELDS: ClassVar[dict] = {"episode": INT, "n_agents": INT, "obs_dim": INT, "act_dim": INT, "n_actions": INT}
+    FIELDS: ClassVar[dict] = {"episode": INT, "n_agents": INT, "obs_dim": INT, "act_dim": INT, "n_actions": INT,
+                              "settings": STR}
     episode: int
     n_agents: int
     obs_dim: int
     act_dim: int
     n_actions: int = 0   # > 0: discrete actions, sent as a 1-element array holding the index
+    settings: str = ""
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,7 @@ import zenoh
 from security.intruders import Intruder, listening_ports, peer_config, tls_client, wait_until
 from swarm_helpers import FAST, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file, wait_rows
 from launch.make_certs import make_ca, make_leaf, make_self_signed, process_names
+from launch.run_swarm import free_port
 from swarm_proto import keys
 from swarm_proto.messages import Action, Verdict, encode
 
@@ -46,12 +47,6 @@ N_AGENTS = 3
 STEPS = 25          # the default episode length
 EPISODES = 200      # ~0.12 s each on loopback: long enough that the whole attack happens while the run goes on
 CONTROL_PUTS = 3    # garbage the insider may legitimately put on agent/1/action (counted as 'decode' rejects)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _make_certs(out: Path, *extra: str) -> Path:

@@ -8,7 +8,7 @@ import pytest
 
 from agent_node.config import TABLE2_PER_TASK, LearnerConfig
 from swarm_proto.config import (RunConfig, add_dataclass_args, build, overrides_from_args, read_section,
-                                write_config)
+                                settings_differences, shared_settings, write_config)
 from swarm_proto.session import NetConfig
 
 
@@ -212,3 +212,27 @@ def test_env_server_builds_a_task_from_a_factory_path():
                     EnvConfig(task_kwargs="dim=3"))
     assert len(env.possible_agents) == 4 and env.max_cycles == 7
     assert env.action_space("agent_0").shape == (3,)
+
+
+def test_shared_settings_leave_out_what_each_host_chooses_and_name_what_differs(tmp_path):
+    sections = {"run": RunConfig(n_agents=3, out_dir="runs/a"), "net": NetConfig(listen=("tcp/10.0.0.1:0",)),
+                "learner": LearnerConfig(checkpoint_every=10)}
+    write_config(tmp_path / "a.json", sections)
+    here = shared_settings(tmp_path / "a.json")
+    assert "out_dir" not in here["run"] and "listen" not in here["net"] and "checkpoint_every" not in here["learner"]
+    assert here["run"]["n_agents"] == 3 and here["net"]["round_timeout_s"] == NetConfig().round_timeout_s
+    # another host: its own folder, address and checkpoint cadence, the same run - nothing differs
+    write_config(tmp_path / "b.json", {"run": RunConfig(n_agents=3, out_dir="runs/b"),
+                                       "net": NetConfig(listen=("tcp/10.0.0.2:0",)),
+                                       "learner": LearnerConfig(checkpoint_every=50)})
+    assert settings_differences(here, shared_settings(tmp_path / "b.json")) == []
+    # a host given another network size and graph density is named, setting by setting
+    data = json.loads((tmp_path / "a.json").read_text())
+    data["learner"]["hidden"] = 64
+    data["topology"] = {"density": 0.5}
+    (tmp_path / "c.json").write_text(json.dumps(data))
+    there = shared_settings(tmp_path / "c.json")
+    assert settings_differences(here, there) == [f"learner.hidden: {LearnerConfig().hidden!r} here, 64 there",
+                                                 "topology.density: '<unset>' here, 0.5 there"]
+    many = {"run": {f"k{i}": i for i in range(9)}}
+    assert settings_differences({"run": {}}, many, limit=6)[-1] == "... and 3 more"

@@ -6,7 +6,7 @@ import pytest
 from agent_node.config import LearnerConfig
 from agent_node.node import AgentNode
 from swarm_proto.config import RunConfig
-from swarm_proto.messages import Params, ProtocolError, Reject
+from swarm_proto.messages import Ack, Params, ProtocolError, Reject
 from swarm_proto.session import NetConfig
 
 
@@ -37,3 +37,16 @@ def test_bad_parameters_are_rejected_with_a_reason(node, bad, reason):
     with pytest.raises(ProtocolError) as err:
         node._check_params(bad, 5)
     assert err.value.reason is reason
+
+
+@pytest.mark.parametrize("settings", ["not json", "[1, 2]", '{"run": 3}'])
+def test_a_spec_reply_with_unreadable_settings_is_rejected(settings):
+    with pytest.raises(ProtocolError) as err:
+        AgentNode.read_spec(Ack(episode=0, n_agents=3, obs_dim=4, act_dim=2, settings=settings))
+    assert err.value.reason is Reject.FIELD
+
+
+def test_a_spec_reply_with_settings_or_none_is_read():
+    for settings in ("", '{"run": {"n_agents": 3}}'):
+        ack = Ack(episode=0, n_agents=3, obs_dim=4, act_dim=2, settings=settings)
+        assert AgentNode.read_spec(ack) is ack
