@@ -674,7 +674,8 @@ class AgentNode:
         csv_file = None
         try:
             decls = self.declare()
-            ack = self.ask(keys.env_spec(self.rid), ("spec",), lambda b: self.read_spec(decode(b, Ack, self.rid, "env")),
+            ack = self.ask(keys.env_spec(self.rid), ("spec",),
+                           lambda b: self.read_spec(decode(b, Ack, self.rid, "env")),
                            self.net.start_timeout_s, per_try_s=2.0)
             if ack is None:
                 raise Stopped(f"no env server answered within {self.net.start_timeout_s} s")

@@ -1,9 +1,10 @@
 """TensorBoard event files mirroring a run's CSV files, when the ``tensorboard`` package is installed.
 
 The CSV files stay the record; the event files are a view of them for people who like TensorBoard.
-``launch/run_swarm.py`` keeps the mirror up to date while it runs (a background thread appends, every few
-seconds, the CSV rows written since its last look, so that importing TensorBoard and writing events never
-delays the launcher's supervision or its fault injection), so ``tensorboard --logdir RUN_DIR/tensorboard`` shows a run as it trains.
+``launch/run_swarm.py`` keeps the mirror up to date while it runs, so ``tensorboard --logdir
+RUN_DIR/tensorboard`` shows a run as it trains: a background thread appends, every few seconds, the CSV rows
+written since its last look (importing TensorBoard and writing events never delay the launcher's supervision
+or its fault injection).
 The agents and the env server never import TensorBoard: only the launcher does.
 
     RUN_DIR/tensorboard/swarm/      every numeric column of metrics.csv (team return and cost, λ and α per

@@ -72,7 +72,8 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     episodes = 120
     pause_at = 70   # late enough that agent 1 is back from its restart: only agent 2 is missing in the pause
     rc = run(out, "--agents", "3", "--episodes", str(episodes), "--checkpoint-every", str(every), *QUICK_TIMEOUTS,
-             "--fault", "kill_agent:agent=1,at=12,restart_after=0.5", "--fault", f"pause_agent:agent=2,at={pause_at},for=3",
+             "--fault", "kill_agent:agent=1,at=12,restart_after=0.5",
+             "--fault", f"pause_agent:agent=2,at={pause_at},for=3",
              *[f for f in FAST if f not in ("--checkpoint-every", "0")])
     assert rc == 0, launcher_log(out)
     faults = rows(out / "faults.csv")
