@@ -4,7 +4,8 @@ Two steps. ``collect`` copies, from run folders, what a reader needs and git can
 episode: team return and cost, λ and α per agent, losses, disagreement, timings), ``config.json`` (every
 resolved setting) and ``experiment.json`` (the grid's entry: the config in the paper's names and the exact
 run_swarm flags), plus ``run_info.json`` (episodes done, the wall time of each launcher attempt read from
-run_swarm.log, the machine). Checkpoints, replay buffers and logs stay behind. The CSV's numbers are copied
+run_swarm.log, the machine) and, where the grid evaluated the run, ``evaluation.json`` (the deterministic
+evaluation of launch/evaluate.py). Checkpoints, replay buffers and logs stay behind. The CSV's numbers are copied
 with 7 significant digits (float32 parameters carry no more; it halves the files), integers as they are.
 
     python launch/publish_results.py collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
@@ -20,7 +21,9 @@ with 7 significant digits (float32 parameters carry no more; it halves the files
                     other run-folder folders by name, ``toy``): per task and algorithm the final return and final
                     cost (mean over the last 10% of the episodes each run did, then mean ± std over seeds), the
                     threshold b̄, whether the constraint holds, and the share of the final episodes that met it
-                    on their own; the prose around the blocks is left as it is
+                    on their own; ``<name>_eval`` for the folders whose runs have evaluation.json: per task
+                    and algorithm the deterministic evaluation's return and cost, mean ± std over seeds; the
+                    prose around the blocks is left as it is
 
     python launch/publish_results.py report results
 
@@ -124,6 +127,18 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
                 elif (run_dir / name).exists():
                     shutil.copy2(run_dir / name, dest / name)
             (dest / "experiment.json").write_text(json.dumps(exp, indent=2) + "\n")
+            evaluation = run_dir / "evaluation.json"
+            (dest / "evaluation.json").unlink(missing_ok=True)   # never keep an earlier copy's evaluation
+            if evaluation.exists():
+                if any(c.stat().st_mtime > evaluation.stat().st_mtime for c in run_dir.glob("checkpoints/*.pt")):
+                    say(f"{run_dir}: evaluation.json is older than the checkpoints, not copied")
+                else:
+                    try:
+                        evaluated = json.loads(evaluation.read_text())
+                    except json.JSONDecodeError as err:
+                        raise PublishError(f"{evaluation}: not JSON ({err})") from None
+                    evaluated.pop("run_dir", None)                # a path on the machine that ran it
+                    (dest / "evaluation.json").write_text(json.dumps(evaluated, indent=2) + "\n")
             info = run_info(run_dir, host)
             (dest / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
             say(f"{dest}: {info['episodes_done']}/{info['episodes_planned']} episodes, "
@@ -140,6 +155,13 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
     return float(np.mean(values[-k:]))
 
 
+def _group_order(key: tuple[str, str]) -> tuple:
+    task, label = key
+    algo = label.split("+")[0]
+    return (TASK_ORDER.index(task) if task in TASK_ORDER else 99,
+            ALGO_ORDER.index(algo) if algo in ALGO_ORDER else 99, label)
+
+
 def run_rows(runs: list) -> list[dict]:
     """The table rows of a folder's runs (``find_runs``), one per task and label, over its seeds."""
     runs = [r for r in runs if len(r.metrics.get("episode", []))]
@@ -147,14 +169,8 @@ def run_rows(runs: list) -> list[dict]:
     for r in runs:
         groups.setdefault((r.task, r.label), []).append(r)
 
-    def order(key):
-        task, label = key
-        algo = label.split("+")[0]
-        return (TASK_ORDER.index(task) if task in TASK_ORDER else 99,
-                ALGO_ORDER.index(algo) if algo in ALGO_ORDER else 99, label)
-
     rows = []
-    for task, label in sorted(groups, key=order):
+    for task, label in sorted(groups, key=_group_order):
         rs = sorted(groups[(task, label)], key=lambda r: r.seed)
         ret = np.array([tail_mean(r.metrics["team_return"]) for r in rs])
         cost = np.array([tail_mean(r.metrics["team_cost"]) for r in rs])
@@ -199,6 +215,54 @@ def runs_markdown(rows: list[dict]) -> str:
                      f"{r['final_return_mean']:.2f} ± {r['final_return_std']:.2f} | "
                      f"{r['final_cost_mean']:.3f} ± {r['final_cost_std']:.3f} | "
                      f"{threshold} | {margin} | {holds} | {within} | {share} | {walls} |")
+    return "\n".join(lines) + "\n"
+
+
+def eval_rows(runs: list) -> list[dict]:
+    """Per task and label, over the seeds that have evaluation.json: the deterministic evaluation's means."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in runs:
+        path = r.path / "evaluation.json"
+        if path.exists():
+            try:
+                ev = json.loads(path.read_text())
+                entry = {"seed": r.seed, "algo": r.algo, "threshold": r.threshold, "episodes": int(ev["episodes"]),
+                         "return": float(ev["return_mean"]), "cost": float(ev["cost_mean"]),
+                         "checkpoint_episode": ev.get("checkpoint_episode")}
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
+                raise PublishError(f"{path}: not an evaluation report ({err})") from None
+            groups.setdefault((r.task, r.label), []).append(entry)
+    rows = []
+    for (task, label), es in sorted(groups.items(), key=lambda kv: _group_order(kv[0])):
+        es.sort(key=lambda e: e["seed"])
+        ret, cost = np.array([e["return"] for e in es]), np.array([e["cost"] for e in es])
+        threshold = es[0]["threshold"]
+        rows.append({"task": task, "label": label, "algo": es[0]["algo"], "seeds": [e["seed"] for e in es],
+                     "eval_episodes": sorted({e["episodes"] for e in es}),
+                     "checkpoint_episodes": [e["checkpoint_episode"] for e in es],
+                     "eval_return_mean": float(ret.mean()), "eval_return_std": float(ret.std()),
+                     "eval_cost_mean": float(cost.mean()), "eval_cost_std": float(cost.std()),
+                     "eval_return_per_seed": ret.tolist(), "eval_cost_per_seed": cost.tolist(),
+                     "cost_threshold": threshold,
+                     "seeds_within": None if threshold is None else int(np.sum(cost <= threshold))})
+    return rows
+
+
+def eval_markdown(rows: list[dict]) -> str:
+    lines = ["Deterministic evaluation (launch/evaluate.py: the mean action, the final checkpoints): per run the "
+             "mean over its evaluation episodes, then mean ± std over seeds.", "",
+             "| task | algorithm | seeds | episodes per seed | eval return | eval cost | b̄ | seeds within b̄ | "
+             "eval return per seed | eval cost per seed |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        name = ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
+        threshold = "n/a" if r["cost_threshold"] is None else format(r["cost_threshold"], "g")
+        within = "n/a" if r["seeds_within"] is None else f"{r['seeds_within']}/{len(r['seeds'])}"
+        lines.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {len(r['seeds'])} | "
+                     f"{'/'.join(map(str, r['eval_episodes']))} | "
+                     f"{r['eval_return_mean']:.2f} ± {r['eval_return_std']:.2f} | "
+                     f"{r['eval_cost_mean']:.3f} ± {r['eval_cost_std']:.3f} | {threshold} | {within} | "
+                     f"{', '.join(f'{v:.1f}' for v in r['eval_return_per_seed'])} | "
+                     f"{', '.join(f'{v:.2f}' for v in r['eval_cost_per_seed'])} |")
     return "\n".join(lines) + "\n"
 
 
@@ -277,6 +341,10 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
                                 title=f"results/{folder.name} (mean ± std over seeds)")
             summary[folder.name] = rows
             text = replace_block(text, folder.name, runs_markdown(rows))
+            evals = eval_rows(runs)
+            if evals:
+                summary[f"{folder.name}_eval"] = evals
+                text = replace_block(text, f"{folder.name}_eval", eval_markdown(evals))
             say(f"{results / (folder.name + '.png')}: {len(rows)} task/algorithm groups")
     if (results / "toy" / "summary.json").exists():
         from launch.toy_study import plot as toy_plot

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -34,6 +35,16 @@ def fake_run(grid: Path, task: str, algo: str, seed: int, episodes: int, ret_off
     return d
 
 
+def fake_evaluation(run_dir: Path, returns: list[float], costs: list[float], stale: bool = False) -> None:
+    (run_dir / "evaluation.json").write_text(json.dumps({
+        "run_dir": str(run_dir), "episodes": len(returns), "deterministic": True, "returns": returns, "costs": costs,
+        "return_mean": sum(returns) / len(returns), "cost_mean": sum(costs) / len(costs), "checkpoint_episode": 20}))
+    if stale:      # a checkpoint written after the evaluation
+        ckpt = run_dir / "checkpoints" / "agent_0.pt"
+        later = (run_dir / "evaluation.json").stat().st_mtime + 10
+        os.utime(ckpt, (later, later))
+
+
 def fake_toy(folder: Path) -> None:
     folder.mkdir(parents=True)
     (folder / "summary.json").write_text(json.dumps({"agents": 4, "threshold": 1.0, "seeds": [0, 1]}))
@@ -50,14 +61,19 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     grid = tmp_path / "runs"
     fake_run(grid, "formation", "dpdac-er", 0, 20, 0.0, 1.5)
     fake_run(grid, "formation", "dpdac-er", 1, 20, 1.0, 2.5)
-    fake_run(grid, "formation", "dac-er", 0, 10, -5.0, 4.0, planned=20)     # an unfinished run
+    dac = fake_run(grid, "formation", "dac-er", 0, 10, -5.0, 4.0, planned=20)     # an unfinished run
+    fake_evaluation(grid / "formation" / "dpdac-er" / "seed0", [-10.0, -12.0], [0.0, 1.0])
+    fake_evaluation(grid / "formation" / "dpdac-er" / "seed1", [-13.0, -15.0], [4.0, 5.0])
+    fake_evaluation(dac, [-1.0], [9.0], stale=True)                            # not copied
     results = tmp_path / "results"
     fake_toy(results / "toy")
     written = collect([grid], results / "fig1", say=lambda *_: None)
     assert len(written) == 3
     copied = results / "fig1" / "formation" / "dpdac-er" / "seed0"
-    assert sorted(p.name for p in copied.iterdir()) == ["config.json", "experiment.json", "metrics.csv",
-                                                        "run_info.json"]      # no checkpoints, no logs
+    assert sorted(p.name for p in copied.iterdir()) == ["config.json", "evaluation.json", "experiment.json",
+                                                        "metrics.csv", "run_info.json"]   # no checkpoints, no logs
+    assert "run_dir" not in json.loads((copied / "evaluation.json").read_text())
+    assert not (results / "fig1" / "formation" / "dac-er" / "seed0" / "evaluation.json").exists()
     with open(copied / "metrics.csv", newline="") as f:
         first, second = list(csv.reader(f))[1:3]
     assert first == ["0", "0", "1.5", "0.5", "1.648721", ""]           # 7 significant digits, ints as they are
@@ -77,6 +93,12 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     dac = by_algo["dac-er"]
     assert dac["episodes"] == [10] and dac["final_return_mean"] == pytest.approx(4.0)   # episode 9 - 5
     assert dac["holds"] is False and dac["wall_h"] == [1.0]
+    # evaluation means: seed 0 return -11, cost 0.5; seed 1 return -14, cost 4.5; b̄ = 2
+    (ev,) = summary["fig1_eval"]
+    assert ev["algo"] == "dpdac-er" and ev["seeds"] == [0, 1] and ev["eval_episodes"] == [2]
+    assert ev["eval_return_mean"] == pytest.approx(-12.5) and ev["eval_return_std"] == pytest.approx(1.5)
+    assert ev["eval_cost_mean"] == pytest.approx(2.5) and ev["eval_cost_std"] == pytest.approx(2.0)
+    assert ev["seeds_within"] == 1
     toy = {r["variant"]: r for r in summary["toy"]}
     assert toy["dpdac"]["final_reward_mean"] == pytest.approx(1.05)
     assert toy["dpdac"]["final_cost_mean"] == pytest.approx(0.95) and toy["dpdac"]["holds"] is True
@@ -86,6 +108,8 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert "| Formation | DPDAC-ER | 2 | 20 | 19.00 ± 0.50 | 2.000 ± 0.500 | 2 | +0.000 | yes | 1/2 | 50% | 1.00, 1.00 |" in text
     assert "| Formation | DAC-ER | 1 | 10 of 20 | 4.00 ± 0.00 | 4.000 ± 0.000 | 2 | +2.000 | **no** | 0/1 | 0% | 1.00 |" in text
     assert "<!-- generated:toy -->" in text
+    assert ("| Formation | DPDAC-ER | 2 | 2 | -12.50 ± 1.50 | 2.500 ± 2.000 | 2 | 1/2 | -11.0, -14.0 | 0.50, 4.50 |"
+            in text.split("<!-- generated:fig1_eval -->")[1])
     for png in ("fig1.png", "fig3.png"):
         assert (results / png).stat().st_size > 20_000
     assert report(results, say=lambda *_: None) == summary and (results / "README.md").read_text() == text
@@ -99,6 +123,16 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "no run folders" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "empty")]) == 2
     assert "neither folders of run folders" in capsys.readouterr().err
+    run = fake_run(tmp_path / "runs", "formation", "dpdac-er", 0, 10, 0.0, 1.0)
+    (run / "evaluation.json").write_text("{not json")
+    assert main(["collect", str(tmp_path / "runs"), "--out", str(tmp_path / "r" / "fig1")]) == 2
+    assert "evaluation.json: not JSON" in capsys.readouterr().err
+    (run / "evaluation.json").unlink()
+    assert main(["collect", str(tmp_path / "runs"), "--out", str(tmp_path / "r" / "fig1")]) == 0
+    (tmp_path / "r" / "fig1" / "formation" / "dpdac-er" / "seed0" / "evaluation.json").write_text('{"episodes": 2}')
+    assert main(["report", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "evaluation.json: not an evaluation report" in err
 
 
 def test_collect_records_a_variant_the_run_had_no_flag_for(tmp_path):
