@@ -22,7 +22,9 @@ One progress display covers the grid: runs done / total, the episode rate, the E
 episode and mean return and cost over its last 10 episodes. At the end it writes OUT/curves.png (cost and
 return per task, mean ± std over seeds, the threshold dashed; ``launch/experiment_plots.py``), evaluates every
 finished run (``launch/evaluate.py``: K deterministic episodes, RUN_DIR/evaluation.json) and writes
-OUT/evaluation_summary.json and OUT/evaluation_summary.md.
+OUT/evaluation_summary.json and OUT/evaluation_summary.md. The summary keeps the rows of earlier grids in the
+same OUT (runs this command did not list, e.g. other seeds) whose evaluation.json is still there, so a grid
+run in pieces ends with one summary of all its runs.
 """
 from __future__ import annotations
 
@@ -463,7 +465,7 @@ def evaluate_entries(entries: list[Entry], episodes: int, say=print) -> list[dic
     for e in entries:
         if count_episodes(e.run_dir / "metrics.csv") < e.episodes:
             continue
-        row = {"task": e.task, "label": e.label, "algo": e.algo, "seed": e.seed, "run_dir": str(e.run_dir),
+        row = {"task": e.task, "label": e.label, "algo": e.algo, "seed": e.seed, "run_dir": str(e.run_dir.resolve()),
                "cost_threshold": e.config["b_bar"]}
         report = evaluation_fresh(e.run_dir, episodes)
         try:
@@ -525,12 +527,32 @@ def summary_markdown(groups: list[dict], rows: list[dict]) -> str:
     return text
 
 
+def earlier_rows(js: Path, listed: set[Path], episodes: int) -> list[dict]:
+    """The rows of an earlier summary for runs not in ``listed`` that are still evaluated as they were."""
+    try:
+        old = json.loads(js.read_text())
+    except (OSError, json.JSONDecodeError):
+        return []
+    if not isinstance(old, dict) or old.get("eval_episodes") != episodes or not isinstance(old.get("runs"), list):
+        return []
+    keep = []
+    for r in old["runs"]:
+        if not isinstance(r, dict) or "error" in r or not isinstance(r.get("run_dir"), str):
+            continue
+        run_dir = Path(r["run_dir"]).resolve()
+        if run_dir not in listed and evaluation_fresh(run_dir, episodes) is not None:
+            keep.append(r)
+    return keep
+
+
 def write_summary(entries: list[Entry], out_dir: Path, episodes: int, stem: str = "evaluation_summary",
                   say=print) -> tuple[Path, Path, list[dict]]:
+    js, md = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
     rows = evaluate_entries(entries, episodes, say=say)
+    rows = earlier_rows(js, {e.run_dir.resolve() for e in entries}, episodes) + rows
+    rows.sort(key=lambda r: (r["task"], r["label"], r["seed"]))
     groups = summarize(rows)
     out_dir.mkdir(parents=True, exist_ok=True)
-    js, md = out_dir / f"{stem}.json", out_dir / f"{stem}.md"
     _write_json(js, {"written": _now(), "eval_episodes": episodes, "groups": groups, "runs": rows})
     md.write_text(summary_markdown(groups, rows))
     return js, md, groups

@@ -123,6 +123,17 @@ def test_small_grid_gives_folders_plot_summary_and_skips_finished_runs(tmp_path)
     assert "4 finished already (skipped)" in again.stdout and "starting" not in again.stdout
     assert {d: (d / "metrics.csv").stat().st_mtime_ns for d in dirs} == stamps
 
+    # a grid of seed 1 alone keeps seed 0's rows (still evaluated) in the summary; a run whose evaluation is
+    # gone drops out
+    (dirs[2] / "evaluation.json").unlink()          # dac-er seed 0
+    part = tool("run_experiment.py", "--tasks", "formation", "--algos", "dpdac-er", "dac-er", "--seeds", "1",
+                "--set", *TINY, "M=8", "--eval-episodes", "3", "--out", out, timeout=280)
+    assert part.returncode == 0, part.stdout + part.stderr
+    summary = json.loads((out / "evaluation_summary.json").read_text())
+    seeds = {g["label"]: g["seeds"] for g in summary["groups"]}
+    assert seeds == {"dpdac-er": [0, 1], "dac-er": [1]}, summary
+    assert [(r["label"], r["seed"]) for r in summary["runs"]] == [("dac-er", 1), ("dpdac-er", 0), ("dpdac-er", 1)]
+
 
 def test_an_interrupted_grid_continues_where_it_stopped(tmp_path):
     out = tmp_path / "grid"
