@@ -61,10 +61,10 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     grid = tmp_path / "runs"
     fake_run(grid, "formation", "dpdac-er", 0, 20, 0.0, 1.5)
     fake_run(grid, "formation", "dpdac-er", 1, 20, 1.0, 2.5)
-    dac = fake_run(grid, "formation", "dac-er", 0, 10, -5.0, 4.0, planned=20)     # an unfinished run
+    dac_dir = fake_run(grid, "formation", "dac-er", 0, 10, -5.0, 4.0, planned=20)     # an unfinished run
     fake_evaluation(grid / "formation" / "dpdac-er" / "seed0", [-10.0, -12.0], [0.0, 1.0])
     fake_evaluation(grid / "formation" / "dpdac-er" / "seed1", [-13.0, -15.0], [4.0, 5.0])
-    fake_evaluation(dac, [-1.0], [9.0], stale=True)                            # not copied
+    fake_evaluation(dac_dir, [-1.0], [9.0], stale=True)                        # not copied
     results = tmp_path / "results"
     fake_toy(results / "toy")
     written = collect([grid], results / "fig1", say=lambda *_: None)
