@@ -49,6 +49,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,  # noqa: E402
                                     variant_label)
 from bench.common import machine  # noqa: E402
+from launch.run_experiment import evaluation_outdated  # noqa: E402
 from launch.plots import read_metrics  # noqa: E402
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
@@ -130,7 +131,7 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
             evaluation = run_dir / "evaluation.json"
             (dest / "evaluation.json").unlink(missing_ok=True)   # never keep an earlier copy's evaluation
             if evaluation.exists():
-                if any(c.stat().st_mtime > evaluation.stat().st_mtime for c in run_dir.glob("checkpoints/*.pt")):
+                if evaluation_outdated(run_dir):
                     say(f"{run_dir}: evaluation.json is older than the checkpoints, not copied")
                 else:
                     try:

@@ -440,13 +440,16 @@ def _write_json(path: Path, obj) -> None:
 
 
 # --- after the grid: evaluation summary and the combined plot ---------------------------------------------------
+def evaluation_outdated(run_dir: Path) -> bool:
+    """Whether a checkpoint of the run was written after its (existing) evaluation.json."""
+    written = (run_dir / "evaluation.json").stat().st_mtime
+    return any(c.stat().st_mtime > written for c in (run_dir / "checkpoints").glob("*.pt"))
+
+
 def evaluation_fresh(run_dir: Path, episodes: int) -> dict | None:
     """The run's evaluation.json if it is for ``episodes`` episodes and newer than every checkpoint."""
     path = run_dir / "evaluation.json"
-    if not path.exists():
-        return None
-    ckpts = list((run_dir / "checkpoints").glob("*.pt"))
-    if any(c.stat().st_mtime > path.stat().st_mtime for c in ckpts):
+    if not path.exists() or evaluation_outdated(run_dir):
         return None
     try:
         report = json.loads(path.read_text())
