@@ -196,6 +196,14 @@ def run_rows(runs: list) -> list[dict]:
     return rows
 
 
+def _row_cells(r: dict) -> tuple[str, str, str]:
+    """The cells every table shares: the algorithm's display name, b̄, and the seeds within b̄."""
+    name = ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
+    threshold = "n/a" if r["cost_threshold"] is None else format(r["cost_threshold"], "g")
+    within = "n/a" if r["seeds_within"] is None else f"{r['seeds_within']}/{len(r['seeds'])}"
+    return name, threshold, within
+
+
 def runs_markdown(rows: list[dict]) -> str:
     lines = ["| task | algorithm | seeds | episodes | final return | final cost | b̄ | cost − b̄ | constraint holds | "
              "seeds within b̄ | final episodes within b̄ | wall time per run (h) |",
@@ -207,9 +215,7 @@ def runs_markdown(rows: list[dict]) -> str:
                                                else "")
         holds = "n/a" if r["holds"] is None else ("yes" if r["holds"] else "**no**")
         walls = ", ".join(f"{w:.2f}" for w in r["wall_h"] if w is not None) or "n/a"
-        name = ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
-        within = "n/a" if r["seeds_within"] is None else f"{r['seeds_within']}/{len(r['seeds'])}"
-        threshold = "n/a" if r["cost_threshold"] is None else format(r["cost_threshold"], "g")
+        name, threshold, within = _row_cells(r)
         share = "n/a" if r.get("episodes_within") is None else f"{100 * r['episodes_within']:.0f}%"
         margin = "n/a" if r["cost_threshold"] is None else f"{r['final_cost_mean'] - r['cost_threshold']:+.3f}"
         lines.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {len(r['seeds'])} | {episodes} | "
@@ -255,9 +261,7 @@ def eval_markdown(rows: list[dict]) -> str:
              "| task | algorithm | seeds | episodes per seed | eval return | eval cost | b̄ | seeds within b̄ | "
              "eval return per seed | eval cost per seed |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        name = ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
-        threshold = "n/a" if r["cost_threshold"] is None else format(r["cost_threshold"], "g")
-        within = "n/a" if r["seeds_within"] is None else f"{r['seeds_within']}/{len(r['seeds'])}"
+        name, threshold, within = _row_cells(r)
         lines.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {len(r['seeds'])} | "
                      f"{'/'.join(map(str, r['eval_episodes']))} | "
                      f"{r['eval_return_mean']:.2f} ± {r['eval_return_std']:.2f} | "
