@@ -19,10 +19,13 @@ raised since) is continued with ``run_swarm --resume``; a folder made with a dif
 and reported. Ctrl-C stops the running runs cleanly (they checkpoint); the same command continues them.
 
 One progress display covers the grid: runs done / total, the episode rate, the ETA, and each running run's
-episode and mean return and cost over its last 10 episodes. At the end it writes OUT/curves.png (cost and
-return per task, mean ± std over seeds, the threshold dashed; ``launch/experiment_plots.py``), evaluates every
-finished run (``launch/evaluate.py``: K deterministic episodes, RUN_DIR/evaluation.json) and writes
-OUT/evaluation_summary.json and OUT/evaluation_summary.md. The summary keeps the rows of earlier grids in the
+episode and mean return and cost over its last 10 episodes. Each run that finishes is evaluated at once, beside
+the next run (``launch/evaluate.py RUN_DIR --episodes K`` in a subprocess: K deterministic episodes,
+RUN_DIR/evaluation.json, its output in RUN_DIR/evaluate.log), so a grid stopped early still leaves its finished
+runs evaluated. At the end it writes OUT/curves.png (cost and return per task, mean ± std over seeds, the
+threshold dashed; ``launch/experiment_plots.py``), evaluates every finished run that has no up-to-date
+evaluation yet (one finished by an earlier grid, say) and writes OUT/evaluation_summary.json and
+OUT/evaluation_summary.md. The summary keeps the rows of earlier grids in the
 same OUT (runs this command did not list, e.g. other seeds) whose evaluation.json is still there, so a grid
 run in pieces ends with one summary of all its runs.
 """
@@ -55,6 +58,7 @@ from launch.experiment_config import (CONFIG_DIR, TASKS, ConfigError, config_pat
 from launch.experiment_plots import variant_label  # noqa: E402
 
 LAUNCHER = ROOT / "launch" / "run_swarm.py"
+EVALUATOR = ROOT / "launch" / "evaluate.py"
 STOP_GRACE_S = 40.0      # run_swarm needs up to ~10 s + a round timeout to stop its children
 TAIL = 10                # progress: mean return/cost over this many latest episodes
 
@@ -256,17 +260,27 @@ class Running:
     episodes_before: int
 
 
+@dataclass
+class Evaluating:
+    entry: Entry
+    proc: subprocess.Popen
+    log: TextIO
+
+
 class GridRunner:
     """Runs the grid's runs through run_swarm, ``parallel`` at a time, with one progress display."""
 
     def __init__(self, entries: list[Entry], parallel: int = 1, progress_every: float = 10.0,
-                 stream: TextIO = sys.stdout, quiet: bool = False):
+                 stream: TextIO = sys.stdout, quiet: bool = False, eval_episodes: int = 0):
         if parallel < 1:
             raise ValueError("--parallel must be >= 1")
+        if eval_episodes < 0:
+            raise ValueError("--eval-episodes must be >= 0")
         self.entries, self.parallel, self.progress_every = entries, parallel, progress_every
-        self.stream, self.quiet = stream, quiet
+        self.stream, self.quiet, self.eval_episodes = stream, quiet, eval_episodes
         self.outcome: dict[str, str] = {}
         self.detail: dict[str, str] = {}
+        self.evaluating: list[Evaluating] = []
 
     def say(self, text: str) -> None:
         print(text, file=self.stream, flush=True)
@@ -289,13 +303,40 @@ class GridRunner:
         log = open(d / "run_swarm.log", "a")
         log.write(f"=== {_now()} run_experiment ({state}): {' '.join(cmd)}\n")
         log.flush()
+        return Running(entry, self._child(cmd, log), log, time.monotonic(), count_episodes(d / "metrics.csv"))
+
+    def _child(self, cmd: list[str], log: TextIO) -> subprocess.Popen:
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
         # Its own session: Ctrl-C reaches us only, and we stop run_swarm in order (SIGINT: it stops its children
         # and the agents checkpoint). SIGINT back to its default, in case we were started with it ignored (a
         # background job of a script), so that run_swarm turns it into KeyboardInterrupt.
-        proc = subprocess.Popen(cmd, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT, env=env,
+        return subprocess.Popen(cmd, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT, env=env,
                                 start_new_session=True, preexec_fn=_default_sigint)
-        return Running(entry, proc, log, time.monotonic(), count_episodes(d / "metrics.csv"))
+
+    def _evaluate(self, entry: Entry) -> None:
+        """Start the deterministic evaluation of a run that just finished, unless it has an up-to-date one."""
+        if self.eval_episodes == 0 or evaluation_fresh(entry.run_dir, self.eval_episodes) is not None:
+            return
+        cmd = [sys.executable, str(EVALUATOR), str(entry.run_dir), "--episodes", str(self.eval_episodes)]
+        log = open(entry.run_dir / "evaluate.log", "a")
+        log.write(f"=== {_now()} run_experiment: {' '.join(cmd)}\n")
+        log.flush()
+        self.evaluating.append(Evaluating(entry, self._child(cmd, log), log))
+
+    def _poll_evaluations(self) -> None:
+        for ev in list(self.evaluating):
+            rc = ev.proc.poll()
+            if rc is None:
+                continue
+            self.evaluating.remove(ev)
+            ev.log.close()
+            report = evaluation_fresh(ev.entry.run_dir, self.eval_episodes) if rc == 0 else None
+            if report is not None:
+                self.say(eval_line(ev.entry.name, report))
+            else:
+                last = (ev.entry.run_dir / "evaluate.log").read_text(errors="replace").strip().splitlines()[-1:]
+                self.say(f"[eval] {ev.entry.name}: evaluation failed (exit status {rc}): {' '.join(last)} "
+                         f"(see {ev.entry.run_dir / 'evaluate.log'}; the end of the grid tries again)")
 
     def _finish(self, r: Running, rc: int) -> None:
         r.log.close()
@@ -310,6 +351,7 @@ class GridRunner:
             self.outcome[e.name] = "finished"
             self.detail[e.name] = f"{done}/{e.episodes} episodes in {took}"
             self.say(f"[grid] finished {e.name} ({self.detail[e.name]})")
+            self._evaluate(e)
         elif done >= e.episodes and final_checkpoints(e.run_dir, e.episodes):
             # every episode logged and every learner's final checkpoint written: what failed was the shutdown
             # (e.g. a child that had finished but was slow to exit, and that run_swarm then stopped)
@@ -317,6 +359,7 @@ class GridRunner:
             self.detail[e.name] = (f"{done}/{e.episodes} episodes in {took}; run_swarm exit status {rc} after the "
                                    f"last episode, the final checkpoints are complete (see {e.run_dir / 'run_swarm.log'})")
             self.say(f"[grid] finished {e.name} ({self.detail[e.name]})")
+            self._evaluate(e)
         else:
             self.outcome[e.name] = "failed"
             self.detail[e.name] = f"run_swarm exit status {rc}, {done}/{e.episodes} episodes"
@@ -345,6 +388,15 @@ class GridRunner:
             r.log.close()
             self.outcome[r.entry.name] = "interrupted"
             self.detail[r.entry.name] = f"{count_episodes(r.entry.run_dir / 'metrics.csv')}/{r.entry.episodes} episodes"
+        for ev in self.evaluating:     # it writes evaluation.json whole or not at all; the next grid evaluates it
+            try:
+                os.killpg(ev.proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            ev.proc.wait()
+            ev.log.close()
+            self.say(f"[eval] {ev.entry.name}: evaluation stopped; the next grid evaluates it")
+        self.evaluating.clear()
 
     def progress(self, running: list[Running], remaining: list[Entry], t0: float, episodes_run: int) -> str:
         total = len(self.entries)
@@ -392,7 +444,7 @@ class GridRunner:
         last_print = 0.0
         previous = {sig: signal.signal(sig, _raise_stop) for sig in (signal.SIGTERM, signal.SIGINT)}
         try:
-            while queue or running:
+            while queue or running or self.evaluating:
                 while queue and len(running) < self.parallel:
                     e, state = queue.pop(0)
                     self.say(f"[grid] {'resuming' if state == 'resume' else 'starting'} {e.name} -> {e.run_dir}")
@@ -403,6 +455,7 @@ class GridRunner:
                         running.remove(r)
                         episodes_run += max(0, count_episodes(r.entry.run_dir / "metrics.csv") - r.episodes_before)
                         self._finish(r, rc)
+                self._poll_evaluations()
                 now = time.monotonic()
                 if not self.quiet and running and now - last_print >= self.progress_every:
                     self.say(self.progress(running, [e for e, _ in queue], t0, episodes_run))
@@ -458,6 +511,11 @@ def evaluation_fresh(run_dir: Path, episodes: int) -> dict | None:
     return report if report.get("episodes") == episodes else None
 
 
+def eval_line(name: str, report: dict) -> str:
+    return (f"[eval] {name}: return {report['return_mean']:.3f} ± {report['return_std']:.3f}, "
+            f"cost {report['cost_mean']:.3f} ± {report['cost_std']:.3f} ({report['episodes']} episodes)")
+
+
 def evaluate_entries(entries: list[Entry], episodes: int, say=print) -> list[dict]:
     """Evaluate every finished run (reusing an up-to-date evaluation.json); one row per run."""
     import torch
@@ -474,8 +532,7 @@ def evaluate_entries(entries: list[Entry], episodes: int, say=print) -> list[dic
         try:
             if report is None:
                 report = evaluate_run(e.run_dir, episodes)
-                say(f"[eval] {e.name}: return {report['return_mean']:.3f} ± {report['return_std']:.3f}, "
-                    f"cost {report['cost_mean']:.3f} ± {report['cost_std']:.3f} ({episodes} episodes)")
+                say(eval_line(e.name, report))
         except EvalError as err:
             row["error"] = str(err)
             say(f"[eval] {e.name}: {err}")
@@ -622,8 +679,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         entries = expand_grid(args.tasks, args.algos, args.seeds, args.out, args.sets, parse_sweeps(args.sweep),
                               args.config_dir)
-        runner = GridRunner(entries, parallel=args.parallel, progress_every=args.progress_every)
-    except ValueError as err:   # ConfigError, an unknown algorithm, a bad --parallel
+        runner = GridRunner(entries, parallel=args.parallel, progress_every=args.progress_every,
+                            eval_episodes=args.eval_episodes)
+    except ValueError as err:   # ConfigError, an unknown algorithm, a bad --parallel or --eval-episodes
         parser.error(str(err))
     if args.dry_run:
         for e, state, detail in runner.plan():

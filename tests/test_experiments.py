@@ -14,8 +14,8 @@ from launch import experiment_plots as plots
 from launch import figures
 from launch.experiment_config import (PARAMS, TABLE2_KEYS, TASKS, ConfigError, load_config, load_file,
                                       parse_overrides, to_flags)
-from launch.run_experiment import (Entry, expand_grid, final_checkpoints, latest, make_entry, parse_sweeps,
-                                   run_state, summarize, tail_rows)
+from launch.run_experiment import (Entry, GridRunner, expand_grid, final_checkpoints, latest, make_entry,
+                                   parse_sweeps, run_state, summarize, tail_rows)
 
 # The paper's Table 2, column by column (Formation-3D takes Formation's: appendix J.6 gives no own column).
 TABLE2 = {
@@ -228,6 +228,24 @@ def test_a_run_counts_as_finished_only_with_every_final_checkpoint(tmp_path):
     assert not final_checkpoints(tmp_path, 30)
     (tmp_path / "checkpoints" / "agent_1.pt").unlink()
     assert not final_checkpoints(tmp_path, 30)
+
+
+def test_a_run_whose_evaluation_fails_is_one_reported_line_and_the_grid_goes_on(tmp_path):
+    import io
+    e = make_entry("formation", "dpdac-er", 0, tmp_path, sets=["M=30"])
+    fixture_run(e, 30)                                   # every episode logged, but no checkpoint to evaluate
+    said = io.StringIO()
+    runner = GridRunner([e], stream=said, eval_episodes=2)
+    runner._evaluate(e)
+    assert len(runner.evaluating) == 1
+    runner.evaluating[0].proc.wait(timeout=60)
+    runner._poll_evaluations()
+    assert runner.evaluating == [] and not (e.run_dir / "evaluation.json").exists()
+    line, = said.getvalue().splitlines()
+    assert line.startswith("[eval] formation/dpdac-er/seed0: evaluation failed (exit status 2): evaluate: error:")
+    assert "evaluate.log" in line
+    with pytest.raises(ValueError, match="eval-episodes"):
+        GridRunner([e], eval_episodes=-1)
 
 
 def test_progress_reads_the_tail_of_a_long_metrics_file(tmp_path):

@@ -135,16 +135,20 @@ def test_small_grid_gives_folders_plot_summary_and_skips_finished_runs(tmp_path)
     assert [(r["label"], r["seed"]) for r in summary["runs"]] == [("dac-er", 1), ("dpdac-er", 0), ("dpdac-er", 1)]
 
 
-def test_an_interrupted_grid_continues_where_it_stopped(tmp_path):
+@pytest.mark.timeout(480)
+def test_an_interrupted_grid_continues_where_it_stopped_and_kept_its_finished_run_evaluated(tmp_path):
     out = tmp_path / "grid"
     cmd = [sys.executable, str(ROOT / "launch" / "run_experiment.py"), "--tasks", "formation", "--algos", "dpdac-er",
-           "--seeds", "0", "--set", *TINY, "M=150", "checkpoint_every=10", "--eval-episodes", "0",
+           "--seeds", "0", "1", "--set", *TINY, "M=80", "checkpoint_every=10", "--eval-episodes", "2",
            "--progress-every", "1", "--out", str(out)]
-    metrics = out / "formation" / "dpdac-er" / "seed0" / "metrics.csv"
+    first, second = (out / "formation" / "dpdac-er" / f"seed{s}" for s in (0, 1))
+    metrics = second / "metrics.csv"
     proc = subprocess.Popen(cmd, cwd=str(ROOT), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        deadline = time.monotonic() + 120
-        while (not metrics.exists() or len(rows(metrics)) < 15) and time.monotonic() < deadline:
+        # seed 0 finishes and is evaluated beside seed 1, before the grid ends
+        deadline = time.monotonic() + 200
+        while (not (first / "evaluation.json").exists() or not metrics.exists() or len(rows(metrics)) < 15) \
+                and time.monotonic() < deadline:
             assert proc.poll() is None, proc.stdout.read()
             time.sleep(0.2)
         proc.send_signal(signal.SIGINT)
@@ -154,13 +158,24 @@ def test_an_interrupted_grid_continues_where_it_stopped(tmp_path):
             proc.kill()
     assert proc.returncode == 130, text
     assert "interrupted" in text and "episodes" in text
+    assert "[eval] formation/dpdac-er/seed0: return" in text and "(2 episodes)" in text, text
+    report = json.loads((first / "evaluation.json").read_text())
+    assert report["episodes"] == 2 and report["checkpoint_episode"] == 80
+    assert not (second / "evaluation.json").exists()
     stopped = len(rows(metrics))
-    assert 15 <= stopped < 150, text
+    assert 15 <= stopped < 80, text
+    evaluated = (first / "evaluation.json").stat().st_mtime_ns
 
     done = subprocess.run(cmd, cwd=str(ROOT), capture_output=True, text=True, timeout=240)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "1 to resume" in done.stdout and "resuming formation/dpdac-er/seed0" in done.stdout
-    assert [int(r["episode"]) for r in rows(metrics)] == list(range(150))
-    attempts = json.loads((metrics.parent / "experiment.json").read_text())["attempts"]
-    assert [a["state"] for a in attempts] == ["new", "resume"] and attempts[-1]["episodes"] == 150
-    assert "resumed from" in (metrics.parent / "logs" / "agent_0.log").read_text()
+    assert "1 finished already (skipped), 1 to resume" in done.stdout
+    assert "resuming formation/dpdac-er/seed1" in done.stdout
+    assert [int(r["episode"]) for r in rows(metrics)] == list(range(80))
+    attempts = json.loads((second / "experiment.json").read_text())["attempts"]
+    assert [a["state"] for a in attempts] == ["new", "resume"] and attempts[-1]["episodes"] == 80
+    assert "resumed from" in (second / "logs" / "agent_0.log").read_text()
+    # seed 0's evaluation is reused, seed 1 evaluated once, as it finished; the summary has both
+    assert (first / "evaluation.json").stat().st_mtime_ns == evaluated
+    assert done.stdout.count("[eval] formation/dpdac-er/seed1: return") == 1, done.stdout
+    summary = json.loads((out / "evaluation_summary.json").read_text())
+    assert [(r["seed"], r["episodes"]) for r in summary["runs"]] == [(0, 2), (1, 2)]
