@@ -380,21 +380,11 @@ class GridRunner:
         while not hurry and time.monotonic() < deadline and any(r.proc.poll() is None for r in running):
             time.sleep(0.1)
         for r in running:
-            try:
-                os.killpg(r.proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-            r.proc.wait()
-            r.log.close()
+            _kill(r)
             self.outcome[r.entry.name] = "interrupted"
             self.detail[r.entry.name] = f"{count_episodes(r.entry.run_dir / 'metrics.csv')}/{r.entry.episodes} episodes"
         for ev in self.evaluating:     # it writes evaluation.json whole or not at all; the next grid evaluates it
-            try:
-                os.killpg(ev.proc.pid, signal.SIGKILL)
-            except (ProcessLookupError, PermissionError):
-                pass
-            ev.proc.wait()
-            ev.log.close()
+            _kill(ev)
             self.say(f"[eval] {ev.entry.name}: evaluation stopped; the next grid evaluates it")
         self.evaluating.clear()
 
@@ -472,6 +462,16 @@ class GridRunner:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
         return self.outcome
+
+
+def _kill(child: Running | Evaluating) -> None:
+    """SIGKILL to whatever is left of the child's session; then reap it and close its log."""
+    try:
+        os.killpg(child.proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    child.proc.wait()
+    child.log.close()
 
 
 def _raise_stop(*_):
