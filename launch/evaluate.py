@@ -13,6 +13,14 @@ Team return and team cost are what metrics.csv reports: per episode, the mean ov
 undiscounted sum of rewards (costs). The report gives mean ± std (population std, ddof = 0) over the K
 episodes, next to the same statistics of the last 10 training episodes, and is written to
 RUN_DIR/evaluation.json. A missing checkpoint is a one-line error and exit status 2.
+
+The report also describes the Gaussian policies on the states those episodes visited (``policy``; not for the
+linear toy learners): the entropy estimate −E[log π(a|o)] of the squashed action (16 samples per state, mean
+over states and agents) against the target H_0, the mean pre-tanh standard deviation, the mean norm of the
+deterministic action tanh(mean), and the mean temperature α. A policy whose entropy is still far above H_0
+explores widely, and its deterministic action can behave quite differently from its sampled one. With
+``--sampled`` the same K episode seeds are played once more with sampled actions (each learner's own
+generator, seeded 0 at load, so the result repeats), reported under ``sampled``.
 """
 from __future__ import annotations
 
@@ -36,6 +44,7 @@ from swarm_proto.config import RunConfig, read_section  # noqa: E402
 
 EVAL_SEED_BASE = 1_000_000_000
 TRAIN_TAIL = 10   # training episodes the report compares with
+ENTROPY_SAMPLES = 16   # action samples per visited state for the entropy estimate
 
 
 class EvalError(Exception):
@@ -144,33 +153,50 @@ class TeamPolicy:
         self.acting_for[name] = acting_for
         self.checkpoint_episode[name] = int(state.get("next_episode", -1))
 
-    def actions(self, obs_ND: np.ndarray) -> np.ndarray:
-        """The deterministic joint action, (N, A) (a discrete action as its index in column 0)."""
+    def actions(self, obs_ND: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """The joint action, (N, A) (a discrete action as its index in column 0): deterministic, or sampled."""
         joint = np.zeros((self.run.n_agents, self.act_dim), np.float32)
         for name, learner in self.learners.items():
             if self.spec.decentralized:
                 j = self.acting_for[name][0]
-                joint[j] = np.atleast_1d(np.asarray(learner.act(obs_ND[j], deterministic=True), np.float32))
+                joint[j] = np.atleast_1d(np.asarray(learner.act(obs_ND[j], deterministic=deterministic), np.float32))
             else:
-                joint[:] = np.asarray(learner.act_all(obs_ND, deterministic=True), np.float32).reshape(joint.shape)
+                joint[:] = np.asarray(learner.act_all(obs_ND, deterministic=deterministic),
+                                      np.float32).reshape(joint.shape)
         return joint
 
-    def __call__(self, observations: dict) -> dict:
+    def actor_of(self, j: int):
+        """The Gaussian actor that acts for agent j (None for the linear toy learners)."""
+        if self.spec.linear:
+            return None
+        if self.spec.decentralized:
+            return self.learners[f"agent_{j}"].actor
+        actor = self.learners["central"].actor
+        return actor.actors[j] if hasattr(actor, "actors") else actor
+
+    def stack(self, observations: dict) -> np.ndarray:
+        return np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in self.env.possible_agents])
+
+    def __call__(self, observations: dict, deterministic: bool = True) -> dict:
         names = self.env.possible_agents
-        joint = self.actions(np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in names]))
+        joint = self.actions(self.stack(observations), deterministic)
         if self.n_actions:
             return {a: int(joint[i, 0]) for i, a in enumerate(names) if a in observations}
         return {a: joint[i] for i, a in enumerate(names) if a in observations}
 
 
-def play(policy: TeamPolicy, seed: int) -> tuple[float, float]:
-    """One episode: (team return, team cost) = mean over agents of each agent's undiscounted sums."""
+def play(policy: TeamPolicy, seed: int, deterministic: bool = True,
+         visited: list[np.ndarray] | None = None) -> tuple[float, float]:
+    """One episode: (team return, team cost) = mean over agents of each agent's undiscounted sums. Each step's
+    joint observation (N, obs) is appended to ``visited`` when given."""
     env = policy.env
     observations, _ = env.reset(seed=seed)
     names = list(env.possible_agents)
     returns, costs = np.zeros(len(names)), np.zeros(len(names))
     while env.agents:
-        observations, rewards, _, _, infos = env.step(policy(observations))
+        if visited is not None:
+            visited.append(policy.stack(observations))
+        observations, rewards, _, _, infos = env.step(policy(observations, deterministic))
         for i, a in enumerate(names):
             returns[i] += float(rewards.get(a, 0.0))
             costs[i] += float(infos.get(a, {}).get("cost", 0.0))
@@ -191,29 +217,61 @@ def training_tail(run_dir: Path, n: int = TRAIN_TAIL) -> dict | None:
             "cost_mean": float(c.mean()), "cost_std": float(c.std())}
 
 
-def evaluate_run(run_dir: Path, episodes: int = 10, write: bool = True) -> dict:
-    """Play ``episodes`` deterministic episodes with the run's checkpoints; the report (also evaluation.json)."""
+def policy_stats(policy: TeamPolicy, visited: list[np.ndarray]) -> dict | None:
+    """The Gaussian policies on the visited joint observations: entropy estimate, std, |tanh(mean)|, α."""
+    if policy.spec.linear or not visited:
+        return None
+    obs_TND = torch.as_tensor(np.stack(visited))
+    entropy, std, norm = [], [], []
+    with torch.no_grad(), torch.random.fork_rng():
+        torch.manual_seed(0)
+        for j in range(policy.run.n_agents):
+            actor, x = policy.actor_of(j), obs_TND[:, j]
+            mean, log_std = actor(x)
+            logp = torch.stack([actor.sample(x)[1] for _ in range(ENTROPY_SAMPLES)])
+            entropy.append(float(-logp.mean()))
+            std.append(float(log_std.exp().mean()))
+            norm.append(float(torch.tanh(mean).norm(dim=-1).mean()))
+    return {"entropy": float(np.mean(entropy)), "target_entropy": policy.cfg.target_entropy,
+            "action_std": float(np.mean(std)), "deterministic_action_norm": float(np.mean(norm)),
+            "alpha": float(np.mean([learner.alpha for learner in policy.learners.values()])),
+            "states": len(visited), "samples_per_state": ENTROPY_SAMPLES}
+
+
+def _moments(results: list[tuple[float, float]]) -> dict:
+    returns = np.array([r for r, _ in results])
+    costs = np.array([c for _, c in results])
+    return {"returns": returns.tolist(), "costs": costs.tolist(),
+            "return_mean": float(returns.mean()), "return_std": float(returns.std()),
+            "cost_mean": float(costs.mean()), "cost_std": float(costs.std())}
+
+
+def evaluate_run(run_dir: Path, episodes: int = 10, write: bool = True, sampled: bool = False) -> dict:
+    """Play ``episodes`` deterministic episodes with the run's checkpoints (and, with ``sampled``, the same
+    seeds with sampled actions); the report (also evaluation.json)."""
     if episodes < 1:
         raise EvalError("--episodes must be >= 1")
     run_dir = Path(run_dir)
     started = time.monotonic()
     policy = TeamPolicy(run_dir)
     seeds = [episode_seed(policy.run.seed, k) for k in range(episodes)]
-    results = [play(policy, s) for s in seeds]
-    returns = np.array([r for r, _ in results])
-    costs = np.array([c for _, c in results])
+    visited: list[np.ndarray] = []
+    results = [play(policy, s, visited=visited) for s in seeds]
     threshold = (policy.linear_cfg.cost_threshold if policy.linear_cfg is not None else policy.cfg.cost_threshold)
     report = {
         "run_dir": str(run_dir), "task": policy.run.task, "algo": policy.spec.name, "n_agents": policy.run.n_agents,
         "seed": policy.run.seed, "episodes": episodes, "deterministic": True, "episode_seeds": seeds,
-        "returns": returns.tolist(), "costs": costs.tolist(),
-        "return_mean": float(returns.mean()), "return_std": float(returns.std()),
-        "cost_mean": float(costs.mean()), "cost_std": float(costs.std()),
+        **_moments(results),
         "cost_threshold": threshold, "learners": sorted(policy.learners),
         "checkpoint_episode": min(policy.checkpoint_episode.values()),
         "training_last": training_tail(run_dir),
-        "seconds": time.monotonic() - started,
+        "policy": policy_stats(policy, visited),
     }
+    if sampled:
+        with torch.random.fork_rng():     # a central learner samples from torch's generator
+            torch.manual_seed(0)
+            report["sampled"] = _moments([play(policy, s, deterministic=False) for s in seeds])
+    report["seconds"] = time.monotonic() - started
     if write:
         tmp = run_dir / "evaluation.json.tmp"
         tmp.write_text(json.dumps(report, indent=2))
@@ -230,6 +288,14 @@ def describe(report: dict) -> str:
     if tail:
         line += (f"; last {len(tail['episodes'])} training episodes: return {tail['return_mean']:.3f} ± "
                  f"{tail['return_std']:.3f}, cost {tail['cost_mean']:.3f} ± {tail['cost_std']:.3f}")
+    sampled = report.get("sampled")
+    if sampled:
+        line += (f"; sampled actions: return {sampled['return_mean']:.3f} ± {sampled['return_std']:.3f}, "
+                 f"cost {sampled['cost_mean']:.3f} ± {sampled['cost_std']:.3f}")
+    pol = report.get("policy")
+    if pol:
+        line += (f"; policy entropy {pol['entropy']:.2f} (target {pol['target_entropy']:g}), pre-tanh std "
+                 f"{pol['action_std']:.2f}, |tanh(mean)| {pol['deterministic_action_norm']:.2f}, α {pol['alpha']:.3f}")
     return line
 
 
@@ -238,11 +304,13 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
     parser.add_argument("--episodes", type=int, default=10, metavar="K", help="evaluation episodes (default 10)")
+    parser.add_argument("--sampled", action="store_true",
+                        help="also play the K episodes with sampled actions (reported under 'sampled')")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     for run_dir in args.run_dirs:
         try:
-            report = evaluate_run(run_dir, args.episodes)
+            report = evaluate_run(run_dir, args.episodes, sampled=args.sampled)
         except EvalError as err:
             print(f"evaluate: error: {err}", file=sys.stderr)
             return 2

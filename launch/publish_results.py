@@ -22,8 +22,10 @@ with 7 significant digits (float32 parameters carry no more; it halves the files
                     cost (mean over the last 10% of the episodes each run did, then mean ± std over seeds), the
                     threshold b̄, whether the constraint holds, and the share of the final episodes that met it
                     on their own; ``<name>_eval`` for the folders whose runs have evaluation.json: per task
-                    and algorithm the deterministic evaluation's return and cost, mean ± std over seeds; the
-                    prose around the blocks is left as it is
+                    and algorithm the deterministic evaluation's return and cost, mean ± std over seeds, and
+                    where the reports have them (``evaluate.py --sampled``) the sampled actions' return and
+                    cost and the policies' entropy against H_0, pre-tanh std, |tanh(mean)| and α; the prose
+                    around the blocks is left as it is
 
     python launch/publish_results.py report results
 
@@ -225,6 +227,9 @@ def runs_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+POLICY_KEYS = ("entropy", "target_entropy", "action_std", "deterministic_action_norm", "alpha")
+
+
 def eval_rows(runs: list) -> list[dict]:
     """Per task and label, over the seeds that have evaluation.json: the deterministic evaluation's means."""
     groups: dict[tuple[str, str], list[dict]] = {}
@@ -236,6 +241,10 @@ def eval_rows(runs: list) -> list[dict]:
                 entry = {"seed": r.seed, "algo": r.algo, "threshold": r.threshold, "episodes": int(ev["episodes"]),
                          "return": float(ev["return_mean"]), "cost": float(ev["cost_mean"]),
                          "checkpoint_episode": ev.get("checkpoint_episode")}
+                if ev.get("sampled"):
+                    entry["sampled"] = (float(ev["sampled"]["return_mean"]), float(ev["sampled"]["cost_mean"]))
+                if ev.get("policy"):
+                    entry["policy"] = {k: float(ev["policy"][k]) for k in POLICY_KEYS}
             except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
                 raise PublishError(f"{path}: not an evaluation report ({err})") from None
             groups.setdefault((r.task, r.label), []).append(entry)
@@ -252,6 +261,18 @@ def eval_rows(runs: list) -> list[dict]:
                      "eval_return_per_seed": ret.tolist(), "eval_cost_per_seed": cost.tolist(),
                      "cost_threshold": threshold,
                      "seeds_within": None if threshold is None else int(np.sum(cost <= threshold))})
+        sampled = [e for e in es if "sampled" in e]
+        if sampled:
+            sr, sc = np.array([e["sampled"][0] for e in sampled]), np.array([e["sampled"][1] for e in sampled])
+            rows[-1].update(sampled_seeds=[e["seed"] for e in sampled],
+                            sampled_return_mean=float(sr.mean()), sampled_return_std=float(sr.std()),
+                            sampled_cost_mean=float(sc.mean()), sampled_cost_std=float(sc.std()))
+        described = [e for e in es if "policy" in e]
+        if described:
+            rows[-1]["policy_seeds"] = [e["seed"] for e in described]
+            for k in POLICY_KEYS:
+                v = np.array([e["policy"][k] for e in described])
+                rows[-1][f"policy_{k}_mean"], rows[-1][f"policy_{k}_std"] = float(v.mean()), float(v.std())
     return rows
 
 
@@ -268,6 +289,32 @@ def eval_markdown(rows: list[dict]) -> str:
                      f"{r['eval_cost_mean']:.3f} ± {r['eval_cost_std']:.3f} | {threshold} | {within} | "
                      f"{', '.join(f'{v:.1f}' for v in r['eval_return_per_seed'])} | "
                      f"{', '.join(f'{v:.2f}' for v in r['eval_cost_per_seed'])} |")
+    described = [r for r in rows if "sampled_seeds" in r or "policy_seeds" in r]
+    if described:
+        lines += ["", "The same checkpoints with sampled actions (launch/evaluate.py --sampled: the same episode "
+                  "seeds), and the policies on the states of the deterministic episodes: the entropy estimate −E[log π] "
+                  "against its target H_0, the pre-tanh std, the norm of the deterministic action and the "
+                  "temperature α (mean over agents, then mean ± std over seeds).", "",
+                  "| task | algorithm | seeds | sampled return | sampled cost | b̄ | entropy | H_0 | pre-tanh std | "
+                  "\\|tanh(mean)\\| | α |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for r in described:
+            name, threshold, _ = _row_cells(r)
+            seeds = str(len(r.get("policy_seeds", r.get("sampled_seeds", []))))
+            if "sampled_seeds" in r and "policy_seeds" in r and len(r["sampled_seeds"]) != len(r["policy_seeds"]):
+                seeds += f" ({len(r['sampled_seeds'])} sampled)"
+            if "sampled_seeds" in r:
+                sampled = (f"{r['sampled_return_mean']:.2f} ± {r['sampled_return_std']:.2f} | "
+                           f"{r['sampled_cost_mean']:.3f} ± {r['sampled_cost_std']:.3f}")
+            else:
+                sampled = "– | –"
+            if "policy_seeds" in r:
+                pol = " | ".join(f"{r[f'policy_{k}_mean']:{fmt}} ± {r[f'policy_{k}_std']:{fmt}}"
+                                 if k != "target_entropy" else f"{r[f'policy_{k}_mean']:g}"
+                                 for k, fmt in zip(POLICY_KEYS, (".2f", "", ".2f", ".2f", ".3f")))
+            else:
+                pol = " | ".join("–" for _ in POLICY_KEYS)
+            lines.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {seeds} | {sampled} | "
+                         f"{threshold} | {pol} |")
     return "\n".join(lines) + "\n"
 
 

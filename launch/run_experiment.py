@@ -20,8 +20,9 @@ and reported. Ctrl-C stops the running runs cleanly (they checkpoint); the same 
 
 One progress display covers the grid: runs done / total, the episode rate, the ETA, and each running run's
 episode and mean return and cost over its last 10 episodes. Each run that finishes is evaluated at once, beside
-the next run (``launch/evaluate.py RUN_DIR --episodes K`` in a subprocess: K deterministic episodes,
-RUN_DIR/evaluation.json, its output in RUN_DIR/evaluate.log), so a grid stopped early still leaves its finished
+the next run (``launch/evaluate.py RUN_DIR --episodes K --sampled`` in a subprocess: K deterministic episodes,
+the same K with sampled actions, the policies' entropy against H_0; RUN_DIR/evaluation.json, its output in
+RUN_DIR/evaluate.log), so a grid stopped early still leaves its finished
 runs evaluated. At the end it writes OUT/curves.png (cost and return per task, mean ± std over seeds, the
 threshold dashed; ``launch/experiment_plots.py``), evaluates every finished run that has no up-to-date
 evaluation yet (one finished by an earlier grid, say) and writes OUT/evaluation_summary.json and
@@ -317,7 +318,7 @@ class GridRunner:
         """Start the deterministic evaluation of a run that just finished, unless it has an up-to-date one."""
         if self.eval_episodes == 0 or evaluation_fresh(entry.run_dir, self.eval_episodes) is not None:
             return
-        cmd = [sys.executable, str(EVALUATOR), str(entry.run_dir), "--episodes", str(self.eval_episodes)]
+        cmd = [sys.executable, str(EVALUATOR), str(entry.run_dir), "--episodes", str(self.eval_episodes), "--sampled"]
         log = open(entry.run_dir / "evaluate.log", "a")
         log.write(f"=== {_now()} run_experiment: {' '.join(cmd)}\n")
         log.flush()
@@ -531,7 +532,7 @@ def evaluate_entries(entries: list[Entry], episodes: int, say=print) -> list[dic
         report = evaluation_fresh(e.run_dir, episodes)
         try:
             if report is None:
-                report = evaluate_run(e.run_dir, episodes)
+                report = evaluate_run(e.run_dir, episodes, sampled=True)
                 say(eval_line(e.name, report))
         except EvalError as err:
             row["error"] = str(err)

@@ -35,10 +35,17 @@ def fake_run(grid: Path, task: str, algo: str, seed: int, episodes: int, ret_off
     return d
 
 
-def fake_evaluation(run_dir: Path, returns: list[float], costs: list[float], stale: bool = False) -> None:
-    (run_dir / "evaluation.json").write_text(json.dumps({
-        "run_dir": str(run_dir), "episodes": len(returns), "deterministic": True, "returns": returns, "costs": costs,
-        "return_mean": sum(returns) / len(returns), "cost_mean": sum(costs) / len(costs), "checkpoint_episode": 20}))
+def fake_evaluation(run_dir: Path, returns: list[float], costs: list[float], stale: bool = False,
+                    sampled: tuple[float, float] | None = None, entropy: float | None = None) -> None:
+    report = {"run_dir": str(run_dir), "episodes": len(returns), "deterministic": True, "returns": returns,
+              "costs": costs, "return_mean": sum(returns) / len(returns), "cost_mean": sum(costs) / len(costs),
+              "checkpoint_episode": 20}
+    if sampled is not None:
+        report["sampled"] = {"return_mean": sampled[0], "cost_mean": sampled[1]}
+    if entropy is not None:
+        report["policy"] = {"entropy": entropy, "target_entropy": -2.0, "action_std": entropy / 2,
+                            "deterministic_action_norm": 0.25, "alpha": 0.5, "states": 50}
+    (run_dir / "evaluation.json").write_text(json.dumps(report))
     if stale:      # a checkpoint written after the evaluation
         ckpt = run_dir / "checkpoints" / "agent_0.pt"
         later = (run_dir / "evaluation.json").stat().st_mtime + 10
@@ -62,8 +69,9 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     fake_run(grid, "formation", "dpdac-er", 0, 20, 0.0, 1.5)
     fake_run(grid, "formation", "dpdac-er", 1, 20, 1.0, 2.5)
     dac_dir = fake_run(grid, "formation", "dac-er", 0, 10, -5.0, 4.0, planned=20)     # an unfinished run
-    fake_evaluation(grid / "formation" / "dpdac-er" / "seed0", [-10.0, -12.0], [0.0, 1.0])
-    fake_evaluation(grid / "formation" / "dpdac-er" / "seed1", [-13.0, -15.0], [4.0, 5.0])
+    fake_evaluation(grid / "formation" / "dpdac-er" / "seed0", [-10.0, -12.0], [0.0, 1.0], sampled=(-8.0, 3.0),
+                    entropy=1.0)
+    fake_evaluation(grid / "formation" / "dpdac-er" / "seed1", [-13.0, -15.0], [4.0, 5.0], entropy=2.0)
     fake_evaluation(dac_dir, [-1.0], [9.0], stale=True)                        # not copied
     results = tmp_path / "results"
     fake_toy(results / "toy")
@@ -99,6 +107,11 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert ev["eval_return_mean"] == pytest.approx(-12.5) and ev["eval_return_std"] == pytest.approx(1.5)
     assert ev["eval_cost_mean"] == pytest.approx(2.5) and ev["eval_cost_std"] == pytest.approx(2.0)
     assert ev["seeds_within"] == 1
+    # sampled actions on seed 0 alone; the policy statistics on both seeds (entropy 1 and 2, std half of it)
+    assert ev["sampled_seeds"] == [0] and ev["sampled_cost_mean"] == pytest.approx(3.0)
+    assert ev["sampled_return_std"] == pytest.approx(0.0) and ev["policy_seeds"] == [0, 1]
+    assert ev["policy_entropy_mean"] == pytest.approx(1.5) and ev["policy_entropy_std"] == pytest.approx(0.5)
+    assert ev["policy_action_std_mean"] == pytest.approx(0.75) and ev["policy_alpha_mean"] == pytest.approx(0.5)
     toy = {r["variant"]: r for r in summary["toy"]}
     assert toy["dpdac"]["final_reward_mean"] == pytest.approx(1.05)
     assert toy["dpdac"]["final_cost_mean"] == pytest.approx(0.95) and toy["dpdac"]["holds"] is True
@@ -110,6 +123,8 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert "<!-- generated:toy -->" in text
     assert ("| Formation | DPDAC-ER | 2 | 2 | -12.50 ± 1.50 | 2.500 ± 2.000 | 2 | 1/2 | -11.0, -14.0 | 0.50, 4.50 |"
             in text.split("<!-- generated:fig1_eval -->")[1])
+    assert ("| Formation | DPDAC-ER | 2 (1 sampled) | -8.00 ± 0.00 | 3.000 ± 0.000 | 2 | 1.50 ± 0.50 | -2 | "
+            "0.75 ± 0.25 | 0.25 ± 0.00 | 0.500 ± 0.000 |" in text.split("<!-- generated:fig1_eval -->")[1]), text
     for png in ("fig1.png", "fig3.png"):
         assert (results / png).stat().st_size > 20_000
     assert report(results, say=lambda *_: None) == summary and (results / "README.md").read_text() == text

@@ -65,6 +65,46 @@ def test_evaluate_reproduces_the_last_training_episodes_within_noise(trained):
     assert again["returns"] == report["returns"] and again["costs"] == report["costs"]
 
 
+def test_sampled_actions_and_the_policy_statistics(trained):
+    import torch
+
+    from launch.evaluate import TeamPolicy, episode_seed, evaluate_run, play
+    report = evaluate_run(trained, 3, write=False, sampled=True)
+    plain = evaluate_run(trained, 3, write=False)
+    assert report["returns"] == plain["returns"] and report["costs"] == plain["costs"]   # sampling changes nothing
+    again = evaluate_run(trained, 3, write=False, sampled=True)
+    assert again["sampled"] == report["sampled"]                                          # seeded: it repeats
+    assert report["sampled"]["returns"] != report["returns"] and len(report["sampled"]["costs"]) == 3
+    pol = report["policy"]
+    run = json.loads((trained / "config.json").read_text())["run"]
+    assert pol["states"] == 3 * run["episode_length"] and pol["target_entropy"] == -2.0
+    alphas = [float(torch.load(trained / "checkpoints" / f"agent_{i}.pt", weights_only=True)["learner"]["log_alpha"]
+                    .exp()) for i in range(3)]
+    assert pol["alpha"] == pytest.approx(np.mean(alphas))
+    # the entropy of tanh(u), u ~ N(m, s²) per action dimension, is the Gaussian's 0.5 log(2πe s²) plus
+    # E[log(1 - tanh(u)²)]; the latter by 40-point Gauss-Hermite quadrature on each visited state, against the
+    # report's 16-sample Monte Carlo estimate
+    policy = TeamPolicy(trained)
+    visited: list[np.ndarray] = []
+    for k in range(3):
+        play(policy, episode_seed(policy.run.seed, k), visited=visited)
+    nodes, weights = np.polynomial.hermite_e.hermegauss(40)
+    weights = weights / weights.sum()
+    per_agent = []
+    for j in range(3):
+        with torch.no_grad():
+            mean, log_std = policy.actor_of(j)(torch.as_tensor(np.stack(visited)[:, j]))
+        m, s = mean.numpy().astype(np.float64), log_std.exp().numpy().astype(np.float64)
+        u = m[..., None] + s[..., None] * nodes                                   # (T, A, nodes)
+        log_jac = (np.log1p(-np.tanh(u) ** 2 + 1e-300) * weights).sum(-1)        # E[log(1 - tanh²)]
+        per_agent.append((0.5 * np.log(2 * np.pi * np.e * s ** 2) + log_jac).sum(-1).mean())
+        assert np.all(np.isfinite(log_jac))
+    exact = float(np.mean(per_agent))
+    print(f"\nentropy {pol['entropy']:.4f} (Monte Carlo) against {exact:.4f} (quadrature)")
+    assert pol["entropy"] == pytest.approx(exact, abs=0.05)
+    assert pol["action_std"] > 0 and 0 <= pol["deterministic_action_norm"] <= np.sqrt(2)
+
+
 def agent_centres(frame: np.ndarray) -> np.ndarray:
     ys, xs = np.nonzero(np.all(frame == np.array(rendering.AGENT, np.uint8), axis=-1))
     return np.array([xs.mean(), ys.mean()]) if len(xs) else np.array([np.nan, np.nan])
