@@ -292,9 +292,9 @@ def eval_markdown(rows: list[dict]) -> str:
     described = [r for r in rows if "sampled_seeds" in r or "policy_seeds" in r]
     if described:
         lines += ["", "The same checkpoints with sampled actions (launch/evaluate.py --sampled: the same episode "
-                  "seeds), and the policies on the states of the deterministic episodes: the entropy estimate −E[log π] "
-                  "against its target H_0, the pre-tanh std, the norm of the deterministic action and the "
-                  "temperature α (mean over agents, then mean ± std over seeds).", "",
+                  "seeds), and the policies on the states of the deterministic episodes: the entropy estimate "
+                  "−E[log π] against its target H_0, the pre-tanh std, the norm of the deterministic action and "
+                  "the temperature α (mean over agents, then mean ± std over seeds).", "",
                   "| task | algorithm | seeds | sampled return | sampled cost | b̄ | entropy | H_0 | pre-tanh std | "
                   "\\|tanh(mean)\\| | α |", "|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in described:

@@ -19,16 +19,15 @@ raised since) is continued with ``run_swarm --resume``; a folder made with a dif
 and reported. Ctrl-C stops the running runs cleanly (they checkpoint); the same command continues them.
 
 One progress display covers the grid: runs done / total, the episode rate, the ETA, and each running run's
-episode and mean return and cost over its last 10 episodes. Each run that finishes is evaluated at once, beside
-the next run (``launch/evaluate.py RUN_DIR --episodes K --sampled`` in a subprocess: K deterministic episodes,
-the same K with sampled actions, the policies' entropy against H_0; RUN_DIR/evaluation.json, its output in
-RUN_DIR/evaluate.log), so a grid stopped early still leaves its finished
-runs evaluated. At the end it writes OUT/curves.png (cost and return per task, mean ± std over seeds, the
-threshold dashed; ``launch/experiment_plots.py``), evaluates every finished run that has no up-to-date
-evaluation yet (one finished by an earlier grid, say) and writes OUT/evaluation_summary.json and
-OUT/evaluation_summary.md. The summary keeps the rows of earlier grids in the
-same OUT (runs this command did not list, e.g. other seeds) whose evaluation.json is still there, so a grid
-run in pieces ends with one summary of all its runs.
+episode and mean return and cost over its last 10 episodes. Each run that finishes is evaluated at once,
+beside the next run (``launch/evaluate.py RUN_DIR --episodes K --sampled`` in a subprocess: K deterministic
+episodes, the same K with sampled actions, the policies' entropy against H_0; RUN_DIR/evaluation.json, its
+output in RUN_DIR/evaluate.log), so a grid stopped early still leaves its finished runs evaluated. At the end
+it writes OUT/curves.png (cost and return per task, mean ± std over seeds, the threshold dashed;
+``launch/experiment_plots.py``), evaluates every finished run that has no up-to-date evaluation yet (one
+finished by an earlier grid, say) and writes OUT/evaluation_summary.json and OUT/evaluation_summary.md. The
+summary keeps the rows of earlier grids in the same OUT (runs this command did not list, e.g. other seeds)
+whose evaluation.json is still there, so a grid run in pieces ends with one summary of all its runs.
 """
 from __future__ import annotations
 
@@ -315,7 +314,7 @@ class GridRunner:
                                 start_new_session=True, preexec_fn=_default_sigint)
 
     def _evaluate(self, entry: Entry) -> None:
-        """Start the deterministic evaluation of a run that just finished, unless it has an up-to-date one."""
+        """Start the evaluation of a run that just finished (a subprocess), unless it has an up-to-date one."""
         if self.eval_episodes == 0 or evaluation_fresh(entry.run_dir, self.eval_episodes) is not None:
             return
         cmd = [sys.executable, str(EVALUATOR), str(entry.run_dir), "--episodes", str(self.eval_episodes), "--sampled"]
