@@ -177,9 +177,14 @@ class TeamPolicy:
     def stack(self, observations: dict) -> np.ndarray:
         return np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in self.env.possible_agents])
 
-    def __call__(self, observations: dict, deterministic: bool = True) -> dict:
+    def __call__(self, observations: dict, deterministic: bool = True,
+                 visited: list[np.ndarray] | None = None) -> dict:
+        """The action dict; the joint observation (N, obs) is appended to ``visited`` when given."""
         names = self.env.possible_agents
-        joint = self.actions(self.stack(observations), deterministic)
+        obs_ND = self.stack(observations)
+        if visited is not None:
+            visited.append(obs_ND)
+        joint = self.actions(obs_ND, deterministic)
         if self.n_actions:
             return {a: int(joint[i, 0]) for i, a in enumerate(names) if a in observations}
         return {a: joint[i] for i, a in enumerate(names) if a in observations}
@@ -194,9 +199,7 @@ def play(policy: TeamPolicy, seed: int, deterministic: bool = True,
     names = list(env.possible_agents)
     returns, costs = np.zeros(len(names)), np.zeros(len(names))
     while env.agents:
-        if visited is not None:
-            visited.append(policy.stack(observations))
-        observations, rewards, _, _, infos = env.step(policy(observations, deterministic))
+        observations, rewards, _, _, infos = env.step(policy(observations, deterministic, visited))
         for i, a in enumerate(names):
             returns[i] += float(rewards.get(a, 0.0))
             costs[i] += float(infos.get(a, {}).get("cost", 0.0))
