@@ -54,6 +54,8 @@ class Learner:
                  episode_length: int, seed: int):
         self.agent, self.n_agents, self.cfg = agent, n_agents, cfg
         torch.manual_seed(seed)
+        # the learner's own noise source, so that N learners in one process draw what N agent processes draw
+        self.gen = torch.Generator().manual_seed(seed)
         self.actor = GaussianActor(obs_dim, act_dim, cfg.hidden)
         self._policy = NumpyPolicy(self.actor, np.random.default_rng([seed, agent, 7]))
         critic_cls = critic_class(cfg.critic)
@@ -94,7 +96,7 @@ class Learner:
     # --- learning -----------------------------------------------------------------------------------------
     def _policy_all(self, obs_BND: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Every agent's action from agent i's own policy (policy sharing): a (B,N,A), log π (B,N)."""
-        return self.actor.sample(obs_BND)
+        return self.actor.sample(obs_BND, self.gen)
 
     def _own(self, logp_BN: torch.Tensor) -> torch.Tensor:
         """log π of "this agent's" action: agent i's in a decentralized learner; a central learner stands for
@@ -230,6 +232,7 @@ class Learner:
         if self.cfg.safe:
             state["log_lambda"] = self.log_lambda.detach().clone()
         state["updates"] = self.updates
+        state["torch_rng"] = self.gen.get_state()
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -242,3 +245,5 @@ class Learner:
             if self.cfg.safe:
                 self.log_lambda.copy_(state["log_lambda"])
         self.updates = int(state["updates"])
+        if "torch_rng" in state:   # (checkpoints written before the learner had its own generator lack it)
+            self.gen.set_state(state["torch_rng"])

@@ -30,10 +30,11 @@ class GaussianActor(nn.Module):
         h = self.body(obs)
         return self.mean(h), self.log_std(h).clamp(LOG_STD_MIN, LOG_STD_MAX)
 
-    def sample(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """A reparameterised action and its log-probability (summed over action dimensions)."""
+    def sample(self, obs: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """A reparameterised action and its log-probability (summed over action dimensions). ``generator``: the
+        noise source (torch's global one if None)."""
         mean, log_std = self(obs)
-        u = mean + log_std.exp() * torch.randn_like(mean)
+        u = mean + log_std.exp() * torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
         return torch.tanh(u), squashed_log_prob(u, mean, log_std)
 
     def deterministic(self, obs: torch.Tensor) -> torch.Tensor:
@@ -54,10 +55,12 @@ class NumpyPolicy:
         self.actor, self.rng = actor, rng
         self._stamp: tuple | None = None
         self._layers: list[tuple[np.ndarray, np.ndarray]] = []
+        # walking the module tree for its parameters costs ~30 µs, more than the forward pass: the tensors are
+        # looked up once (the actor's modules and parameters are never replaced, only written in place)
+        self._params = list(actor.parameters())
 
     def _refresh(self) -> None:
-        params = list(self.actor.parameters())
-        stamp = tuple((id(p), p.data_ptr(), p._version) for p in params)
+        stamp = tuple((p.data_ptr(), p._version) for p in self._params)
         if stamp == self._stamp:
             return
         linears = [m for m in self.actor.body if isinstance(m, nn.Linear)] + [self.actor.mean, self.actor.log_std]

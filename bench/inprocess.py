@@ -41,6 +41,8 @@ def make_learners(n: int, task: str, hidden: int, seed: int, critic: str = "mlp"
     # seeded as AgentNode.build seeds agent i
     learners = [Learner(agent=i, n_agents=n, obs_dim=obs_dim, act_dim=act_dim, cfg=cfg,
                         episode_length=EPISODE_LENGTH, seed=seed * 7919 + i) for i in range(n)]
+    for lr in learners:   # AgentNode.build warms each actor up once before the clock starts (one draw of its noise)
+        lr.act(np.zeros(obs_dim, np.float32))
     return learners, cfg, obs_dim, act_dim
 
 
@@ -112,7 +114,9 @@ def training_iteration(n: int, *, task: str, hidden: int, seed: int, iterations:
                        warmup: int = 2) -> dict:
     """N learners one after another in one process: play (every actor acts each step), store, one gradient
     step each, one synchronous consensus round on G_k with Metropolis weights (k = episode). The first
-    ``first_training_episode`` episodes only fill the buffers (as in a run); they give the step loop."""
+    ``first_training_episode`` episodes only fill the buffers and mix (as in a run: a round every episode); they
+    give the step loop. With the same seed this computes what the swarm computes (tests/integration/
+    test_same_numbers.py)."""
     from agent_node.replay import EpisodeReplay
     from swarm_tasks import make_env
     one_thread()
@@ -126,6 +130,7 @@ def training_iteration(n: int, *, task: str, hidden: int, seed: int, iterations:
         ep = play_episode(env, learners, e, seed, play_t)
         for i in range(n):
             replays[i].add_episode(ep["obs"], ep["act"], ep["reward"][:, i], ep["cost"][:, i], ep["terminated"])
+        consensus_step(learners, e, seed, density)
     prefill_play = {k: list(v) for k, v in play_t.items()}
     iters = {k: [] for k in ("play", "train", "consensus", "total")}
     updates: list[list[float]] = [[] for _ in range(n)]
@@ -313,7 +318,7 @@ def checkpoint_cost(n: int, *, task: str, hidden: int, seed: int, reps: int = 3)
     from agent_node.node import AgentNode
     from agent_node.replay import EpisodeReplay
     from swarm_proto.config import RunConfig
-    from swarm_proto.session import NetConfig
+    from swarm_proto.net import NetConfig
     one_thread()
     learner, cfg, obs_dim, act_dim = one_learner(n, task, hidden, seed)
     with tempfile.TemporaryDirectory() as tmp:

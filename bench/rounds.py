@@ -1,10 +1,10 @@
 """One consensus round with the real parameter payloads on the real graph, three ways, among N processes:
 
 * ``zenoh``: the system itself. Each worker is a real ``AgentNode`` (its own Zenoh session from
-  ``swarm_proto.session.open_session``, its queryable, its liveliness token, its Learner at the benchmark's
-  hidden size); the real topology service (``python -m topology``) answers the neighbour queries, and one
-  process is the rendezvous. Every round is ``AgentNode.consensus_round(k)``: topology get, parameter gets
-  answered by the neighbours' queryables, verdicts, the mix and the load into the networks.
+  ``swarm_transport.open_session``, its ``AgentLink`` mailbox, its liveliness token, its Learner at the
+  benchmark's hidden size); the real topology service (``python -m topology``) answers the neighbour queries, and
+  one process is the rendezvous. Every round is ``AgentNode.consensus_round(k)``: topology get, parameters pushed
+  to the neighbours' inboxes, verdicts, the mix and the load into the networks.
 * ``tcp``: the same bytes (the encoded ``Params`` message each node serves) pushed point-to-point over
   persistent loopback TCP connections, one frame each way per link of G_k; transport only.
 * ``tcp_mix``: the same, plus the arithmetic a node does around the transport (encode its Params, decode and
@@ -262,7 +262,7 @@ def worker_gloo(spec: dict, rank: int, wd: Path) -> None:
 def _zenoh_setup(spec: dict, wd: Path):
     from agent_node.config import LearnerConfig
     from swarm_proto.config import RunConfig
-    from swarm_proto.session import NetConfig
+    from swarm_proto.net import NetConfig
     run = RunConfig(run_id=spec["run_id"], task=spec["task"], n_agents=spec["n"], episodes=spec["rounds"] + 1,
                     seed=spec["seed"], out_dir=str(wd / "run"))
     net = NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_on" in spec.get("levers", ""))
@@ -272,7 +272,7 @@ def _zenoh_setup(spec: dict, wd: Path):
 
 def worker_hub(spec: dict, wd: Path) -> None:
     """The rendezvous (the env server's role in a run): one Zenoh session that listens."""
-    from swarm_proto.session import open_session
+    from swarm_transport import open_session
     _, net, _ = _zenoh_setup(spec, wd)
     session = open_session(net, name="env_server", is_rendezvous=True)
     try:
@@ -288,59 +288,63 @@ def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
     if probe_levers:
         from bench import probe
         probe.install(None, probe_levers, config=str(wd / "config.json"))
+    from agent_node.link import AgentLink
     from agent_node.node import AgentNode
     from bench.common import one_thread
     from swarm_proto.messages import Ack
-    from swarm_proto.session import open_session
+    from swarm_transport import open_session
     one_thread()
-    import agent_node.node as node_module
+    import agent_node.exchange as exchange_module
     run, net, cfg = _zenoh_setup(spec, wd)
     n = spec["n"]
     marks = {"started": STARTED, "imported": now()}
     node = AgentNode(run, net, cfg, rank)
-    node.session = open_session(net, name=f"agent_{rank}", agent=rank)
+    session = open_session(net, name=f"agent_{rank}", agent=rank)
     marks["session"] = now()
-    decls = []
+    link = None
     try:
-        decls = node.declare()
+        node.link = link = AgentLink(session, run_id=run.run_id, n_agents=n, agent=rank, acting_for=[rank],
+                                     decentralized=True, rejects=node.rejects)
         node.build(Ack(episode=0, n_agents=n, obs_dim=spec["obs_dim"], act_dim=spec["act_dim"]))
         marks["built"] = now()
-        decls += node.announce()
-        node.wait_for(lambda: True if len(node.alive_agents) == n else None, spec["start_timeout_s"], "peers")
-        if len(node.alive_agents) != n:
-            raise SystemExit(f"agent {rank} sees only {sorted(node.alive_agents)}")
+        link.announce()
+        link.wait_for(lambda: True if len(link.alive_agents) == n else None, spec["start_timeout_s"], "peers")
+        if len(link.alive_agents) != n:
+            raise SystemExit(f"agent {rank} sees only {sorted(link.alive_agents)}")
         marks["peers"] = now()
-        phases = _time_round_phases(node, node_module)
+        phases = _time_round_phases(node, exchange_module)
         _touch(wd / f"ready_{rank}")
-        t0 = _schedule(spec, wd, idle=node.pump)
+        t0 = _schedule(spec, wd, idle=link.pump)
         records = []
         for k in range(spec["rounds"]):
             sched = t0 + k * spec["period_s"]
-            _sleep_until(sched, idle=node.pump)
+            _sleep_until(sched, idle=link.pump)
             start = now()
+            link.current_episode = k
             report = node.consensus_round(k)
             end = now()
+            payload_bytes = phases["payload_bytes"]
             records.append({"k": k, "sched": sched, "start": start, "end": end, "seconds": report.seconds,
                             "phases": _phase_split(phases, start, end),
                             "neighbours": report.neighbours, "received_from": report.received_from,
-                            "missing": report.missing, "bytes_sent": len(node.serving_payload) * len(node.sent_to),
-                            "payload_bytes": len(node.serving_payload)})
+                            "missing": report.missing, "bytes_sent": payload_bytes * len(report.sent_to),
+                            "payload_bytes": payload_bytes})
         _touch(wd / f"result_{rank}.json", json.dumps({"rank": rank, "records": records, "setup": marks,
                                                         "rejects": dict(node.rejects.counts)}))
-        _wait_file(wd / "done", spec["start_timeout_s"], idle=node.pump)
+        _wait_file(wd / "done", spec["start_timeout_s"], idle=link.pump)
         end = now() + 0.3
         while now() < end:
-            node.pump(0.05)
+            link.pump(0.05)
     finally:
-        for d in decls:
-            d.undeclare()
-        node.session.close()
+        if link is not None:
+            link.close()
+        session.close()
 
 
-def _time_round_phases(node, node_module) -> dict:
+def _time_round_phases(node, exchange_module) -> dict:
     """Wrap the steps of ``AgentNode.consensus_round`` on this instance to time them (the code is unchanged)."""
-    marks: dict[str, list] = {"topology": [], "serve": [], "params_ok": [], "verdict_sent": [], "mix": [],
-                              "load": []}
+    marks: dict = {"topology": [], "serve": [], "params_ok": [], "verdict_sent": [], "mix": [], "load": [],
+                   "payload_bytes": 0}
 
     def timed(name, fn):
         def wrapper(*a, **kw):
@@ -350,11 +354,19 @@ def _time_round_phases(node, node_module) -> dict:
             return out
         return wrapper
     node.neighbours = timed("topology", node.neighbours)
-    node.serve_round = timed("serve", node.serve_round)
-    node._check_params = timed("params_ok", node._check_params)
-    node._send_verdict = timed("verdict_sent", node._send_verdict)
+    cls = exchange_module.ParameterExchange
+    start, check = cls.start, exchange_module.check_params
+    put_params, put_verdict = node.link.put_params, node.link.put_verdict
+
+    def counted_put(j, payload):
+        marks["payload_bytes"] = len(payload)
+        put_params(j, payload)
+    node.link.put_params = counted_put
+    node.link.put_verdict = timed("verdict_sent", put_verdict)
+    cls.start = timed("serve", start)
+    exchange_module.check_params = timed("params_ok", check)
+    exchange_module.mix = timed("mix", exchange_module.mix)
     node.learner.load_consensus_vectors = timed("load", node.learner.load_consensus_vectors)
-    node_module.mix = timed("mix", node_module.mix)
     return marks
 
 
@@ -373,7 +385,8 @@ def _phase_split(marks: dict, start: float, end: float) -> dict:
            "mix": sum(b - a for a, b in mix), "load": sum(b - a for a, b in load),
            "check_decode": sum(b - a for a, b in ok)}
     for name in marks:
-        marks[name] = [m for m in marks[name] if m[0] > end]
+        if isinstance(marks[name], list):
+            marks[name] = [m for m in marks[name] if m[0] > end]
     return out
 
 
@@ -414,7 +427,7 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
         if method == "zenoh":
             from agent_node.config import LearnerConfig
             from swarm_proto.config import RunConfig, write_config
-            from swarm_proto.session import NetConfig
+            from swarm_proto.net import NetConfig
             from topology.service import TopologyConfig
             spawn("hub", ["-m", "bench.rounds", "--worker", "hub", "--dir", str(wd)])
             deadline = now() + timeout_s

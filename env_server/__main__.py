@@ -1,4 +1,4 @@
 from env_server.server import main
-from swarm_proto.session import exit_process
+from swarm_transport import exit_process
 
 exit_process(main())

@@ -1,10 +1,11 @@
 """Environment server: serves one task (any PettingZoo ParallelEnv with per-agent ``infos[a]["cost"]``) as the
 step clock of the swarm, and is the rendezvous the other processes connect to.
 
-Per step it publishes the global observation (N×D) and the joint action that led to it, sends each agent its
-own reward and cost, and gathers the next actions with a timeout (a missing action becomes the zero action,
-counted). Between episodes it holds the barrier: episode e+1 starts when every live agent reported ready
-(or the barrier timeout passed). It never receives or holds parameters; agents' ready reports carry scalar
+Per step it sends each agent one message on the agent's own key: the global observation (N×D), the joint action
+that led to it and that agent's own reward and cost (no agent hears another's reward). It gathers the next actions
+from its one mailbox and steps as soon as the last live agent's is in, or at the action timeout (a missing action
+becomes the zero action, counted). Between episodes it holds the barrier: episode e+1 starts when every live agent
+reported ready (or the barrier timeout passed). It never receives or holds parameters; agents' ready reports carry scalar
 statistics and a small parameter sketch, from which it logs the consensus disagreement.
 """
 from __future__ import annotations
@@ -29,12 +30,14 @@ from zenoh import SampleKind
 from agent_node.consensus import disagreement
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, shared_settings
-from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Reward, Step,
-                                  check_shape, decode, encode)
-from swarm_proto.session import BLOCK, DROP, Deadline, Inbox, NetConfig, exit_process, open_session
+from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Step, check_shape,
+                                  decode, encode, packed_array)
+from swarm_proto.net import Deadline, NetConfig
+from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session
+from swarm_transport.mailbox import SAMPLE
 
 log = logging.getLogger("env")
-# Per-step messages (observations, rewards) may be dropped when one agent's link is congested: the step clock must
+# Per-step messages may be dropped when one agent's link is congested: the step clock must
 # never wait on a frozen agent, and an agent that misses a step says so and skips the rest of that episode.
 PER_STEP = DROP
 
@@ -98,11 +101,11 @@ class EnvServer:
         space = self.env.action_space(self.agents[0])
         self.n_actions = int(space.n) if isinstance(space, gymnasium.spaces.Discrete) else 0
         self.act_dim = 1 if self.n_actions else int(np.prod(space.shape))
-        self.inbox = Inbox()
         self.rejects = RejectCounter("env")
         self.stopping = False
         self.actions: dict[tuple[int, int, int], np.ndarray] = {}   # (episode, t, agent) -> action
         self.ready: dict[int, dict[int, Ready]] = {}                   # episode -> agent -> report
+        self.counted: dict[int, int] = {}   # agent -> the last episode whose barrier its ready report was counted in
         self.alive: set[int] = set()
         self.received = Counter()          # messages received per kind, to show nothing else ever arrives
         self.max_payload = 0
@@ -111,12 +114,12 @@ class EnvServer:
 
     # --- inbound ------------------------------------------------------------------------------------------
     def pump(self, timeout_s: float) -> None:
-        item = self.inbox.get(timeout_s)
+        item = self.mailbox.get(timeout_s)
         if item is None:
             return
         tag, obj = item
-        self.received[tag] += 1
         if tag == "alive":
+            self.received[tag] += 1
             try:
                 agent = keys.parse_alive_agent(self.rid, str(obj.key_expr))
             except ValueError:
@@ -131,47 +134,52 @@ class EnvServer:
                 log.warning("agent %d left", agent)
             return
         if tag == "spec":
-            spec = dataclasses.replace(self.ack(), settings=self.settings_json)
-            obj.reply(keys.env_spec(self.rid), encode(spec, self.rid, "env"), congestion_control=BLOCK)
-            obj.drop()
+            self.received[tag] += 1
+            with obj as query:   # the query ends when the block does, not when the object happens to be collected
+                spec = dataclasses.replace(self.ack(), settings=self.settings_json)
+                query.reply(keys.env_spec(self.rid), encode(spec, self.rid, "env"), congestion_control=BLOCK)
             return
+        if tag != SAMPLE:
+            return
+        key = str(obj.key_expr)
         payload = obj.payload.to_bytes() if obj.payload is not None else b""
         self.max_payload = max(self.max_payload, len(payload))
-        key = str(obj.key_expr)
         try:
-            if tag == "action":
-                agent = keys.parse_agent_key(self.rid, key, "action")
-                if agent >= self.run.n_agents:
-                    raise ProtocolError(Reject.SENDER, f"agent {agent} >= N")
-                msg = decode(payload, Action, self.rid, agent)
-                check_shape(msg.action, (self.act_dim,), "action")
-                slot = (msg.episode, msg.t, agent)
-                if slot in self.actions:
-                    raise ProtocolError(Reject.DUPLICATE, f"action {slot}")
-                if (msg.episode, msg.t) < self.clock:
-                    raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
-                self.actions[slot] = (np.clip(np.round(msg.action), 0, self.n_actions - 1) if self.n_actions
-                                      else np.clip(msg.action, -1.0, 1.0))
-            elif tag == "ready":
-                query = obj
-                try:
-                    sender = keys.parse_ready_key(self.rid, key)
-                except ValueError as err:
-                    raise ProtocolError(Reject.SENDER, str(err)) from None
-                if sender >= self.run.n_agents:
-                    raise ProtocolError(Reject.SENDER, f"ready from agent {sender} >= N")
-                msg = decode(payload, Ready, self.rid, sender)
-                # late for an episode already under way (a restarted or resumed agent): ready for the next one
-                episode = max(msg.episode, self.next_episode)
-                self.ready.setdefault(episode, {})[sender] = msg
-                query.reply(key, encode(self.ack(), self.rid, "env"), congestion_control=BLOCK)
+            kind = key[len(self._env_head):].split("/", 1)[0] if key.startswith(self._env_head) else ""
+            if kind not in ("action", "ready"):
+                raise ProtocolError(Reject.MSG_TYPE, "no message travels on this key")
+            self.received[kind] += 1
+            try:
+                agent = keys.parse_env_key(self.rid, key, kind)
+            except ValueError as err:
+                raise ProtocolError(Reject.SENDER, str(err)) from None
+            if agent >= self.run.n_agents:
+                raise ProtocolError(Reject.SENDER, f"agent {agent} >= N")
+            if kind == "action":
+                self._on_action(agent, decode(payload, Action, self.rid, agent))
+            else:
+                self._on_ready(agent, decode(payload, Ready, self.rid, agent))
         except ProtocolError as err:
             self.rejects.add(err, key)
-            if tag == "ready":
-                obj.reply_err(str(err).encode())
-        finally:
-            if tag == "ready":
-                obj.drop()  # the query ends now, not when the object happens to be collected
+
+    def _on_action(self, agent: int, msg: Action) -> None:
+        check_shape(msg.action, (self.act_dim,), "action")
+        slot = (msg.episode, msg.t, agent)
+        if slot in self.actions:
+            raise ProtocolError(Reject.DUPLICATE, f"action {slot}")
+        if (msg.episode, msg.t) < self.clock:
+            raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
+        self.actions[slot] = (np.clip(np.round(msg.action), 0, self.n_actions - 1) if self.n_actions
+                              else np.clip(msg.action, -1.0, 1.0))
+
+    def _on_ready(self, agent: int, msg: Ready) -> None:
+        """Agents put their ready report again until the episode starts, so repeats are normal: one for an episode
+        whose barrier already counted this agent is ignored. A report for an episode already under way, from an
+        agent not counted for it (restarted, resumed, or late), makes it ready for the next one."""
+        if msg.episode <= self.counted.get(agent, -1):
+            return
+        episode = max(msg.episode, self.next_episode)
+        self.ready.setdefault(episode, {})[agent] = msg
 
     def ack(self) -> Ack:
         return Ack(episode=self.next_episode, n_agents=self.run.n_agents, obs_dim=self.obs_dim, act_dim=self.act_dim,
@@ -202,6 +210,8 @@ class EnvServer:
         start = max([done, *(e for e in self.ready if self.ready[e])])
         for e in [e for e in self.ready if e <= start]:
             del self.ready[e]
+        for agent in reports:
+            self.counted[agent] = start
         self.first_episode = start
         return start, reports
 
@@ -213,7 +223,10 @@ class EnvServer:
         self.wait_until(all_in, timeout_s)
         for e in [e for e in self.ready if e < episode]:   # reports for episodes already gone
             del self.ready[e]
-        return self.ready.pop(episode, {})
+        reports = self.ready.pop(episode, {})
+        for agent in reports:
+            self.counted[agent] = episode
+        return reports
 
     def gather(self, episode: int, t: int) -> tuple[np.ndarray, int]:
         """The joint action of step t. An agent that missed a step is not waited for again this episode (it
@@ -244,34 +257,36 @@ class EnvServer:
     def stacked(self, obs: dict) -> np.ndarray:
         return np.stack([np.asarray(obs[a], np.float32).reshape(-1) for a in self.agents])
 
+    def publish(self, episode: int, t: int, obs: np.ndarray, joint: np.ndarray | None, rewards, costs, done: bool,
+                terminated: bool) -> None:
+        """One Step per agent, on its own key, with its own reward and cost (the arrays are packed once for all)."""
+        obs_x = packed_array(obs)
+        joint_x = None if joint is None else packed_array(joint)
+        for i, pub in enumerate(self.step_pubs):
+            pub.put(encode(Step(episode=episode, t=t, obs=obs_x, joint_action=joint_x, reward=rewards[i],
+                                cost=costs[i], done=done, terminated=terminated), self.rid, "env"))
+
     def play_episode(self, episode: int) -> dict:
         obs, _ = self.env.reset(seed=int(np.random.SeedSequence([self.run.seed, episode]).generate_state(1)[0]))
-        step_key = keys.env_step(self.rid)
         self.clock = (episode, 0)
-        self.session.put(step_key, encode(Step(episode=episode, t=0, obs=self.stacked(obs), joint_action=None,
-                                               done=False, terminated=False), self.rid, "env"),
-                         congestion_control=PER_STEP)
-        returns = np.zeros(self.run.n_agents)
-        costs = np.zeros(self.run.n_agents)
+        n = self.run.n_agents
+        self.publish(episode, 0, self.stacked(obs), None, [0.0] * n, [0.0] * n, False, False)
+        returns = np.zeros(n)
+        costs = np.zeros(n)
         missing = 0
         t = 0
         for t in range(self.run.episode_length):
             joint, miss = self.gather(episode, t)
             missing += miss
             obs, rew, term, trunc, infos = self.env.step({a: self.env_action(joint[i]) for i, a in enumerate(self.agents)})
-            for i, a in enumerate(self.agents):
-                r, c = float(rew.get(a, 0.0)), float(infos.get(a, {}).get("cost", 0.0))
-                returns[i] += r
-                costs[i] += c
-                self.session.put(keys.agent_reward(self.rid, i),
-                                 encode(Reward(episode=episode, t=t, reward=r, cost=c), self.rid, "env"),
-                                 congestion_control=PER_STEP)
+            r = [float(rew.get(a, 0.0)) for a in self.agents]
+            c = [float(infos.get(a, {}).get("cost", 0.0)) for a in self.agents]
+            returns += r
+            costs += c
             terminated = bool(term) and all(term.values())
             done = terminated or t + 1 == self.run.episode_length or (bool(trunc) and all(trunc.values()))
             self.clock = (episode, t + 1)
-            self.session.put(step_key, encode(Step(episode=episode, t=t + 1, obs=self.stacked(obs),
-                                                   joint_action=joint, done=done, terminated=terminated),
-                                              self.rid, "env"), congestion_control=PER_STEP)
+            self.publish(episode, t + 1, self.stacked(obs), joint, r, c, done, terminated)
             if done:
                 break
         for slot in [s for s in self.actions if s[:2] <= (episode, t)]:
@@ -285,18 +300,22 @@ class EnvServer:
         out = Path(self.run.out_dir)
         out.mkdir(parents=True, exist_ok=True)
         self.session = open_session(self.net, name="env_server", is_rendezvous=True)
+        self._env_head = f"{keys.PREFIX}/{self.rid}/env/"
         decls = []
+        self.mailbox = None
         self.next_episode = 0
         self.first_episode = 0
         self.clock = (-1, 0)
         self.playing: list[int] = []
         rid = self.rid
         try:
-            decls.append(self.session.declare_subscriber(keys.all_agent_actions(rid), self.inbox.callback("action")))
-            decls.append(self.session.declare_queryable(keys.env_ready(rid, "*"), self.inbox.callback("ready")))
-            decls.append(self.session.declare_queryable(keys.env_spec(rid), self.inbox.callback("spec")))
-            decls.append(self.session.liveliness().declare_subscriber(keys.alive_agents(rid), self.inbox.callback("alive"),
-                                                                       history=True))
+            self.mailbox = Mailbox(self.session, keys.env_inbox(rid), keys.env_wake(rid))
+            self.step_pubs = [self.session.declare_publisher(keys.agent_step(rid, i), congestion_control=PER_STEP)
+                              for i in range(self.run.n_agents)]
+            decls += self.step_pubs
+            decls.append(self.session.declare_queryable(keys.env_spec(rid), self.mailbox.callback("spec")))
+            decls.append(self.session.liveliness().declare_subscriber(keys.alive_agents(rid),
+                                                                       self.mailbox.callback("alive"), history=True))
             decls.append(self.session.liveliness().declare_token(keys.alive(rid, "env")))
             log.info("env server up (pid %d) on %s: task %s, N=%d, obs %d, act %d", os.getpid(), self.net.rendezvous,
                      self.run.task, self.run.n_agents, self.obs_dim, self.act_dim)
@@ -329,19 +348,22 @@ class EnvServer:
                     if not reports:
                         log.error("no agent reported ready after episode %d", episode)
                         return 2
-            self.session.put(keys.env_control(rid), encode(Control(command="stop", episode=self.next_episode),
-                                                           rid, "env"), congestion_control=BLOCK)
+            stop = encode(Control(command="stop", episode=self.next_episode), rid, "env")
+            for key in (keys.agent_control(rid, "*"), keys.topology_control(rid)):
+                self.session.put(key, stop, congestion_control=BLOCK)
             log.info("env server done: %d episodes, %d missing actions, received %s, largest payload %d B, "
                      "rejects %s", self.next_episode, self.missing_actions, dict(self.received), self.max_payload,
                      dict(self.rejects.counts))
             (out / "env_server.json").write_text(json.dumps({
                 "pid": os.getpid(), "episodes": self.next_episode, "missing_actions": self.missing_actions,
-                "received": dict(self.received), "max_payload_bytes": self.max_payload,
+                "received": dict(self.received), "wakeups": self.mailbox.blocked, "max_payload_bytes": self.max_payload,
                 "rejects": self.rejects.as_dict()}, indent=2, sort_keys=True))
             return 0
         finally:
             for d in decls:
                 d.undeclare()
+            if self.mailbox is not None:
+                self.mailbox.close()
             self.session.close()
 
     def summarise(self, reports: dict[int, Ready], play_s: float, total_s: float) -> dict:

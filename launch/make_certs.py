@@ -151,26 +151,26 @@ def ingress_rules(me: str, sender: str, n_agents: int, run: str = "*") -> dict[s
     if me == "env_server":
         if sender in agents:
             i = int(sender.split("_")[1])
-            add("put", keys.agent_action(run, i))
-            add("query", keys.env_ready(run, i), keys.env_spec(run))
-            add("declare_subscriber", keys.env_step(run), keys.env_control(run), keys.agent_reward(run, i))
+            add("put", keys.env_action(run, i), keys.env_ready(run, i))
+            add("query", keys.env_spec(run))
+            add("declare_subscriber", keys.agent_inbox(run, i))
             add("liveliness_token", keys.alive(run, "agent", i))
         elif sender == "topology":
-            add("declare_subscriber", keys.env_control(run))
+            add("declare_subscriber", keys.topology_control(run))
             add("liveliness_token", keys.alive(run, "topology"))
     elif me == "topology":
         if sender in agents:
             add("query", keys.topology_round(run, "*", int(sender.split("_")[1])))
         elif sender == "env_server":
-            add("put", keys.env_control(run))
+            add("put", keys.topology_control(run))
             add("liveliness_token", keys.alive(run, "env"))
     elif me in agents:
         i = int(me.split("_")[1])
         if sender == "env_server":
-            add("put", keys.env_step(run), keys.env_control(run), keys.agent_reward(run, i))
-            add("reply", keys.env_ready(run, i), keys.env_spec(run))
-            add("declare_queryable", keys.env_ready(run, "*"), keys.env_spec(run))
-            add("declare_subscriber", keys.all_agent_actions(run))
+            add("put", keys.agent_step(run, i), keys.agent_control(run, i), keys.agent_control(run, "*"))
+            add("reply", keys.env_spec(run))
+            add("declare_queryable", keys.env_spec(run))
+            add("declare_subscriber", keys.env_inbox(run))
             add("liveliness_token", keys.alive(run, "env"))
         elif sender == "topology":
             add("reply", keys.topology_round(run, "*", i))
@@ -178,12 +178,9 @@ def ingress_rules(me: str, sender: str, n_agents: int, run: str = "*") -> dict[s
             add("liveliness_token", keys.alive(run, "topology"))
         elif sender in agents and sender != me:
             j = int(sender.split("_")[1])
-            # the sender is the key's last index, so agent j may only ask for, and vouch for, itself
-            add("query", keys.agent_params(run, i, j))
-            add("put", keys.agent_verdict(run, i, j))
-            add("reply", keys.agent_params(run, j, i))
-            add("declare_queryable", keys.agent_params(run, j, "*"))
-            add("declare_subscriber", keys.agent_verdict(run, j, "*"))
+            # the sender is the key's last index, so agent j may only push, and vouch, as itself
+            add("put", keys.agent_params(run, i, j), keys.agent_verdict(run, i, j))
+            add("declare_subscriber", keys.agent_inbox(run, j))
             add("liveliness_token", keys.alive(run, "agent", j))
     else:
         raise ValueError(f"unknown process name {me!r}")

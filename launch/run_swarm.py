@@ -34,7 +34,7 @@ from launch.faults import Fault, FaultKind, parse_fault, random_schedule  # noqa
 from launch.plots import plot_run, read_metrics  # noqa: E402
 from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
 from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
-from swarm_proto.session import NetConfig  # noqa: E402
+from swarm_proto.net import NetConfig  # noqa: E402
 from topology.service import TopologyConfig  # noqa: E402
 
 log = logging.getLogger("run_swarm")

@@ -2,17 +2,23 @@
 
 Grammar (``<run>`` is the run id, ``<i>``/``<j>`` agent indices, ``<k>`` a consensus round)::
 
-    dpdac/<run>/env/step                      env server -> all   Step: global obs of step t, joint action a_{t-1}
-    dpdac/<run>/env/control                   env server -> all   Control: "stop" at the end of the run
-    dpdac/<run>/env/spec                      agent -> env        queryable; answered with Ack: the task's spec
-    dpdac/<run>/env/ready/<i>                 agent i -> env      queryable; Ready(e) answered with Ack
-    dpdac/<run>/agent/<i>/reward              env server -> i     Reward: (r_i, c_i) of step t, agent i only
-    dpdac/<run>/agent/<i>/action              agent i -> env      Action: a_i of step t
-    dpdac/<run>/agent/<i>/params/<j>          queryable of i      Params of round k for j, answered only if j is
-                                              a round-k neighbour; selector parameter round=<k>
+    dpdac/<run>/agent/<i>/step                env server -> i     Step: global obs of step t, joint action a_{t-1}, and
+                                              agent i's own (r_i, c_i): the one message agent i gets per step
+    dpdac/<run>/agent/<i>/params/<j>          agent j -> i        Params of round k, pushed to round-k neighbours only
     dpdac/<run>/agent/<i>/verdict/<j>         agent j -> i        Verdict: did j get i's round-k parameters
+    dpdac/<run>/agent/<i>/control             env server -> i     Control: "stop" at the end of the run (one put on
+                                              agent/*/control reaches every agent)
+    dpdac/<run>/agent/<i>/wake                agent i -> itself   doorbell of its mailbox (payload ignored)
+    dpdac/<run>/env/action/<i>                agent i -> env      Action: a_i of step t
+    dpdac/<run>/env/ready/<i>                 agent i -> env      Ready(e): ready to start episode e
+    dpdac/<run>/env/wake                      env -> itself       doorbell of its mailbox
+    dpdac/<run>/env/spec                      agent -> env        queryable; answered with Ack: the task's spec
     dpdac/<run>/topology/round/<k>/agent/<i>  queryable           Neighbours of i in round k and Metropolis weights (52)
+    dpdac/<run>/topology/control              env -> topology     Control: "stop"
     dpdac/<run>/alive/<role>[/<i>]            liveliness tokens   role in {env, topology, agent}
+
+Everything addressed to a process lies under one key expression of its own (``agent_inbox``, ``env_inbox``), so
+it receives all of it through one subscriber (``swarm_transport.Mailbox``).
 
 The sender of every message that names one is the last chunk of its key (actions, ready reports, parameter
 queries, verdicts), so an access-control list can tie it to the sender's certificate, and receivers check that
@@ -39,12 +45,13 @@ def _base(run_id: str) -> str:
     return f"{PREFIX}/{run_id}"
 
 
-def env_step(run_id: str) -> str:
-    return f"{_base(run_id)}/env/step"
+def env_inbox(run_id: str) -> str:
+    """Everything the env server receives as samples: actions, ready reports, its doorbell."""
+    return f"{_base(run_id)}/env/**"
 
 
-def env_control(run_id: str) -> str:
-    return f"{_base(run_id)}/env/control"
+def env_wake(run_id: str) -> str:
+    return f"{_base(run_id)}/env/wake"
 
 
 def env_spec(run_id: str) -> str:
@@ -52,34 +59,43 @@ def env_spec(run_id: str) -> str:
 
 
 def env_ready(run_id: str, agent: int | str) -> str:
-    """``agent`` "*" gives the queryable's key."""
     return f"{_base(run_id)}/env/ready/{agent}"
 
 
-def agent_reward(run_id: str, agent: int) -> str:
-    return f"{_base(run_id)}/agent/{agent}/reward"
+def env_action(run_id: str, agent: int | str) -> str:
+    return f"{_base(run_id)}/env/action/{agent}"
 
 
-def agent_action(run_id: str, agent: int) -> str:
-    return f"{_base(run_id)}/agent/{agent}/action"
+def agent_inbox(run_id: str, agent: int | str) -> str:
+    """Everything agent ``agent`` receives as samples ("*": every agent's, the central learner's inbox)."""
+    return f"{_base(run_id)}/agent/{agent}/**"
 
 
-def all_agent_actions(run_id: str) -> str:
-    return f"{_base(run_id)}/agent/*/action"
+def agent_wake(run_id: str, name: int | str) -> str:
+    """``name``: the agent index, or "central" (inside ``agent_inbox(run, "*")``)."""
+    return f"{_base(run_id)}/agent/{name}/wake"
 
 
-def agent_params(run_id: str, owner: int | str, requester: int | str) -> str:
-    """``requester`` "*" gives the owner's queryable key."""
-    return f"{_base(run_id)}/agent/{owner}/params/{requester}"
+def agent_step(run_id: str, agent: int | str) -> str:
+    return f"{_base(run_id)}/agent/{agent}/step"
+
+
+def agent_control(run_id: str, agent: int | str) -> str:
+    """``agent`` "*": one put reaches every agent."""
+    return f"{_base(run_id)}/agent/{agent}/control"
+
+
+def agent_params(run_id: str, to: int | str, sender: int | str) -> str:
+    """Where ``sender`` pushes its round-k parameters for its neighbour ``to``."""
+    return f"{_base(run_id)}/agent/{to}/params/{sender}"
 
 
 def agent_verdict(run_id: str, to: int | str, sender: int | str) -> str:
-    """``sender`` "*" gives the receiver's subscription key."""
     return f"{_base(run_id)}/agent/{to}/verdict/{sender}"
 
 
-def params_selector(run_id: str, owner: int, round_k: int, requester: int) -> str:
-    return f"{agent_params(run_id, owner, requester)}?round={round_k}"
+def topology_control(run_id: str) -> str:
+    return f"{_base(run_id)}/topology/control"
 
 
 def topology_round(run_id: str, round_k: int, agent: int) -> str:
@@ -110,6 +126,14 @@ def parse_agent_key(run_id: str, key: str, leaf: str) -> int:
     return int(index)
 
 
+def parse_env_key(run_id: str, key: str, leaf: str) -> int:
+    """The sender index in ``dpdac/<run>/env/<leaf>/<i>`` (leaf: action or ready); ValueError otherwise."""
+    head = f"{_base(run_id)}/env/{leaf}/"
+    if not key.startswith(head) or not _INDEX.fullmatch(key[len(head):]):
+        raise ValueError(f"not an env {leaf} key: {key!r}")
+    return int(key[len(head):])
+
+
 def parse_alive_agent(run_id: str, key: str) -> int:
     head = f"{_base(run_id)}/alive/agent/"
     if not key.startswith(head) or not _INDEX.fullmatch(key[len(head):]):
@@ -131,20 +155,3 @@ def parse_pair_key(run_id: str, key: str, leaf: str) -> tuple[int, int]:
     if not m:
         raise ValueError(f"not an agent {leaf} key: {key!r}")
     return int(m.group(1)), int(m.group(2))
-
-
-def parse_ready_key(run_id: str, key: str) -> int:
-    head = f"{_base(run_id)}/env/ready/"
-    if not key.startswith(head) or not _INDEX.fullmatch(key[len(head):]):
-        raise ValueError(f"not a ready key: {key!r}")
-    return int(key[len(head):])
-
-
-def parse_selector_params(text: str) -> dict[str, str]:
-    """``round=3;from=2`` (or with '&') -> {'round': '3', 'from': '2'}."""
-    out: dict[str, str] = {}
-    for part in re.split(r"[;&]", text):
-        if part:
-            name, _, value = part.partition("=")
-            out[name] = value
-    return out

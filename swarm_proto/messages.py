@@ -12,10 +12,10 @@ raising the same error type so every rejection is counted the same way.
 """
 from __future__ import annotations
 
-import dataclasses
 import enum
 import logging
 import math
+import threading
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -23,7 +23,7 @@ from typing import Any, ClassVar
 import msgpack
 import numpy as np
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2   # 2: per-agent Step with the agent's reward and cost; no Reward message
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 ARRAY_EXT = 1
 _DTYPES = {"<f4", "<f8", "<i4", "<i8", "|u1", "|b1"}
@@ -46,7 +46,7 @@ class Reject(str, enum.Enum):
     NON_FINITE = "non_finite"          # NaN or Inf in a float field or array
     STALE = "stale"                    # an old episode, step or round
     DUPLICATE = "duplicate"            # already received for this step or round
-    NOT_NEIGHBOUR = "not_neighbour"    # parameters asked for by an agent that is not a round-k neighbour
+    NOT_NEIGHBOUR = "not_neighbour"    # parameters pushed by an agent that is not a round-k neighbour
     NORM = "norm"                      # parameters with an absurd norm (treated as a failed link)
     TIMEOUT = "timeout"                # an awaited message did not come in time (counted, not a decode error)
 
@@ -85,31 +85,22 @@ INT, FLOAT, BOOL, STR, ARRAY, OPT_ARRAY, ARRAY_DICT, FLOAT_DICT, INT_LIST = (
 
 @dataclass(frozen=True)
 class Step:
-    """Env server -> all, every step: observation of step ``t`` of ``episode`` (N×D) and the joint action
-    a_{t-1} that led to it (None at t = 0). ``done`` marks the last observation of the episode;
-    ``terminated`` says whether it is a true terminal state (no bootstrap) rather than a time limit."""
+    """Env server -> agent i, every step, on agent i's own key: the global observation of step ``t`` of ``episode``
+    (N×D), the joint action a_{t-1} that led to it (None at t = 0) and agent i's own ``reward`` and ``cost`` for
+    that transition (0 at t = 0; no other agent's reward travels to i). ``done`` marks the last observation of the
+    episode; ``terminated`` says whether it is a true terminal state (no bootstrap) rather than a time limit."""
 
     TYPE: ClassVar[str] = "step"
     FIELDS: ClassVar[dict] = {"episode": INT, "t": INT, "obs": ARRAY, "joint_action": OPT_ARRAY,
-                              "done": BOOL, "terminated": BOOL}
+                              "reward": FLOAT, "cost": FLOAT, "done": BOOL, "terminated": BOOL}
     episode: int
     t: int
     obs: np.ndarray
     joint_action: np.ndarray | None
-    done: bool
-    terminated: bool
-
-
-@dataclass(frozen=True)
-class Reward:
-    """Env server -> agent i alone: its reward and cost for the transition from step ``t`` to ``t+1``."""
-
-    TYPE: ClassVar[str] = "reward"
-    FIELDS: ClassVar[dict] = {"episode": INT, "t": INT, "reward": FLOAT, "cost": FLOAT}
-    episode: int
-    t: int
     reward: float
     cost: float
+    done: bool
+    terminated: bool
 
 
 @dataclass(frozen=True)
@@ -125,7 +116,7 @@ class Action:
 
 @dataclass(frozen=True)
 class Ready:
-    """Agent i -> env server (a get on env/ready): ready to start ``episode``. ``stats`` are scalar
+    """Agent i -> env server (a put on env/ready/<i>; repeated while it waits, so a lost one costs nothing): ready to start ``episode``. ``stats`` are scalar
     training figures of the iteration just finished; ``digest`` a fixed linear sketch of the consensus
     parameters, from which a monitor estimates disagreement without ever holding parameters."""
 
@@ -138,10 +129,9 @@ class Ready:
 
 @dataclass(frozen=True)
 class Ack:
-    """Env server -> agent: reply to a spec query or a Ready, with the episode the server will start next
-    and the spec of the served task (agents size their networks from it, so any ParallelEnv can be served).
+    """Env server -> agent: reply to a spec query, with the episode the server will start next and the spec of the served task (agents size their networks from it, so any ParallelEnv can be served).
     A spec reply also carries, in ``settings``, the env server's shared settings as JSON (config.json without
-    the per-host ones): a joining agent whose own differ names them and stops. Ready replies leave it empty."""
+    the per-host ones): a joining agent whose own differ names them and stops."""
 
     TYPE: ClassVar[str] = "ack"
     FIELDS: ClassVar[dict] = {"episode": INT, "n_agents": INT, "obs_dim": INT, "act_dim": INT, "n_actions": INT,
@@ -156,7 +146,7 @@ class Ack:
 
 @dataclass(frozen=True)
 class Params:
-    """Agent j -> its round-k neighbour i: the consensus parameters (ω^r, ω^c, θ, λ) as flat float32 vectors."""
+    """Agent j -> its round-k neighbour i (pushed to i's key): the consensus parameters (ω^r, ω^c, θ, λ) as flat float32 vectors."""
 
     TYPE: ClassVar[str] = "params"
     FIELDS: ClassVar[dict] = {"round": INT, "tensors": ARRAY_DICT}
@@ -191,7 +181,7 @@ class Verdict:
 
 @dataclass(frozen=True)
 class Control:
-    """Env server -> all: ``stop`` once the last episode's barrier has passed."""
+    """Env server -> every agent and the topology service: ``stop`` once the last episode's barrier has passed."""
 
     TYPE: ClassVar[str] = "control"
     FIELDS: ClassVar[dict] = {"command": STR, "episode": INT}
@@ -199,18 +189,24 @@ class Control:
     episode: int
 
 
-MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Reward, Action, Ready, Ack, Params, Neighbours, Verdict, Control)}
+MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Action, Ready, Ack, Params, Neighbours, Verdict, Control)}
 
 
 # --- encoding ------------------------------------------------------------------------------------------------
+def packed_array(obj: np.ndarray) -> msgpack.ExtType:
+    """An array as it travels (extension type 1). A message field may hold one instead of the array, so that an array
+    sent in many messages (the observation of a step, in each agent's Step) is packed once."""
+    arr = obj if obj.flags.c_contiguous else obj.copy(order="C")  # (ascontiguousarray makes 0-d 1-d)
+    dtype = arr.dtype.newbyteorder("<") if arr.dtype.byteorder == ">" else arr.dtype
+    arr = arr.astype(dtype, copy=False)
+    if arr.dtype.str not in _DTYPES:
+        raise TypeError(f"dtype {arr.dtype} cannot be sent")
+    return msgpack.ExtType(ARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()]))
+
+
 def _pack_default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        arr = obj if obj.flags.c_contiguous else obj.copy(order="C")  # (ascontiguousarray makes 0-d 1-d)
-        dtype = arr.dtype.newbyteorder("<") if arr.dtype.byteorder == ">" else arr.dtype
-        arr = arr.astype(dtype, copy=False)
-        if arr.dtype.str not in _DTYPES:
-            raise TypeError(f"dtype {arr.dtype} cannot be sent")
-        return msgpack.ExtType(ARRAY_EXT, msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()]))
+        return packed_array(obj)
     if isinstance(obj, (np.integer,)):
         return int(obj)
     if isinstance(obj, (np.floating,)):
@@ -218,10 +214,15 @@ def _pack_default(obj: Any) -> Any:
     raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
+_packers = threading.local()   # a Packer per thread: reusing one is ~2x faster than packb for small messages
+
+
 def encode(msg: Any, run_id: str, src: str | int) -> bytes:
-    body = {f.name: getattr(msg, f.name) for f in dataclasses.fields(msg)}
-    envelope = {"v": SCHEMA_VERSION, "type": msg.TYPE, "run": run_id, "src": src, "body": body}
-    return msgpack.packb(envelope, default=_pack_default, use_bin_type=True)
+    packer = getattr(_packers, "packer", None)
+    if packer is None:
+        packer = _packers.packer = msgpack.Packer(default=_pack_default, use_bin_type=True)
+    body = {name: getattr(msg, name) for name in msg.FIELDS}
+    return packer.pack({"v": SCHEMA_VERSION, "type": msg.TYPE, "run": run_id, "src": src, "body": body})
 
 
 def _ext_hook(code: int, data: bytes) -> Any:
@@ -325,8 +326,11 @@ def decode_any_sender(payload: bytes, expect: type, run_id: str) -> tuple[Any, A
 
 
 def check_finite(arr: np.ndarray, name: str = "array") -> None:
-    if arr.dtype.kind == "f" and not np.isfinite(arr).all():
-        raise ProtocolError(Reject.NON_FINITE, f"{name} holds NaN or Inf")
+    # the float64 sum of finite float32 values is finite, and NaN or Inf anywhere makes it NaN or Inf: one pass, no
+    # temporary array; only a float64 array whose sum overflows is checked element by element
+    if arr.dtype.kind == "f" and arr.size and not math.isfinite(arr.sum(dtype=np.float64)):
+        if arr.dtype.itemsize < 8 or not np.isfinite(arr).all():
+            raise ProtocolError(Reject.NON_FINITE, f"{name} holds NaN or Inf")
 
 
 def check_shape(arr: np.ndarray, shape: tuple, name: str = "array", dtype: str = "<f4") -> None:
@@ -342,8 +346,8 @@ def check_index(value: int, upper: int, name: str) -> None:
 
 
 __all__ = [
-    "SCHEMA_VERSION", "MAX_MESSAGE_BYTES", "Reject", "ProtocolError", "RejectCounter", "Step", "Reward",
+    "SCHEMA_VERSION", "MAX_MESSAGE_BYTES", "Reject", "ProtocolError", "RejectCounter", "Step",
     "Action", "Ready", "Ack", "Params", "Neighbours", "Verdict", "Control", "MESSAGE_TYPES", "encode", "decode",
-    "decode_any_sender",
+    "decode_any_sender", "packed_array",
     "check_finite", "check_shape", "check_index",
 ]

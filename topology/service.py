@@ -18,7 +18,8 @@ import numpy as np
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import Control, Neighbours, ProtocolError, Reject, RejectCounter, decode, encode
-from swarm_proto.session import Inbox, NetConfig, exit_process, open_session
+from swarm_proto.net import NetConfig
+from swarm_transport import Inbox, exit_process, open_session
 from topology.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
 
 log = logging.getLogger("topology")
@@ -66,7 +67,7 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
     answered = 0
     try:
         decls.append(session.declare_queryable(keys.topology_all(run.run_id), inbox.callback("query")))
-        decls.append(session.declare_subscriber(keys.env_control(run.run_id), inbox.callback("control")))
+        decls.append(session.declare_subscriber(keys.topology_control(run.run_id), inbox.callback("control")))
         decls.append(session.liveliness().declare_token(keys.alive(run.run_id, "topology")))
         log.info("topology service up (pid %d): %s graph, density %.2f, N=%d", os.getpid(), topo.graph, topo.density, run.n_agents)
         while not stopping:

@@ -108,13 +108,13 @@ def hostile_peer(cfg: dict):
 
 def wait_peers(session, rid: str, n_agents: int, proc: subprocess.Popen, timeout_s: float = 30.0) -> None:
     """Declarations reach a new peer asynchronously: wait until every agent's liveliness token is seen here,
-    then until a publisher on the step key matches subscribers."""
+    then until a publisher on agent 0's step key matches its subscriber."""
     from swarm_proto import keys
     deadline = time.monotonic() + timeout_s
     while len([r for r in session.liveliness().get(keys.alive_agents(rid), timeout=1.0) if r.ok]) < n_agents:
         assert proc.poll() is None and time.monotonic() < deadline, "agents never became visible"
         time.sleep(0.05)
-    pub = session.declare_publisher(keys.env_step(rid))
+    pub = session.declare_publisher(keys.agent_step(rid, 0))
     try:
         while not pub.matching_status.matching:
             assert time.monotonic() < deadline, "no subscriber matched"

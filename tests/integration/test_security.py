@@ -6,15 +6,17 @@ process attacks it as real Zenoh peers:
 
 * outsiders without a valid certificate (plain tcp; TLS without a client certificate; a self-signed certificate
   with CN agent_1; a certificate with CN agent_1 from a rogue CA) connect to every port the swarm listens on, put
-  garbage and forged actions on ``agent/1/action``, declare a liveliness token, subscribe to steps and rewards,
-  and query ``agent/0/params`` and ``env/spec``: no link is ever set up, nothing arrives anywhere;
-* an insider holding agent 1's real certificate and key puts forged actions as agent 2 on ``agent/2/action``,
-  a forged verdict as agent 2 on ``agent/0/verdict/2``, asks agent 0 for parameters as agent 2, declares a liveliness token for an agent that is not in the run and subscribes to agents 0's and 2's rewards:
-  the ACLs drop all of it, while what agent 1 may do (subscribe to steps and to its own reward, put on
-  ``agent/1/action``) goes through, which shows that the link and the attack were real.
+  garbage and forged actions on ``env/action/1``, push forged parameters to ``agent/0/params/1``, declare a
+  liveliness token, subscribe to agents' steps, and query ``env/spec``: no link is ever set up, nothing arrives
+  anywhere;
+* an insider holding agent 1's real certificate and key puts forged actions as agent 2 on ``env/action/2``,
+  a forged verdict and forged parameters as agent 2 on ``agent/0/verdict/2`` and ``agent/0/params/2``, declares a
+  liveliness token for an agent that is not in the run and subscribes to agents 0's and 2's steps (which carry
+  their rewards): the ACLs drop all of it, while what agent 1 may do (subscribe to its own steps, put on
+  ``env/action/1``) goes through, which shows that the link and the attack were real.
 
 The env server's counters must then show exactly the honest traffic (3 agents x 25 steps x episodes actions)
-plus the insider's allowed control puts (garbage on agent/1/action, each counted as a 'decode' reject), and every
+plus the insider's allowed control puts (garbage on env/action/1, each counted as a 'decode' reject), and every
 agent's reject counters must be zero.
 
 The same attack is made on a run in user/password mode (``make_certs --auth usrpwd``: the env server is a Zenoh
@@ -40,7 +42,7 @@ from swarm_helpers import FAST, ROOT, config, finish, id_list, launcher_log, row
 from launch.make_certs import make_ca, make_leaf, make_self_signed, process_names
 from launch.run_swarm import free_port
 from swarm_proto import keys
-from swarm_proto.messages import Action, Verdict, encode
+from swarm_proto.messages import Action, Params, Verdict, encode
 
 pytestmark = pytest.mark.timeout(300)
 N_AGENTS = 3
@@ -93,52 +95,49 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
         intruders["insider_agent_1"] = ins = Intruder("insider_agent_1", insider)
         outs = [intruders[n] for n in outsiders]
         for who in outs:
-            who.subscribe(keys.env_step(rid))
-            who.subscribe(keys.agent_reward(rid, 0))
-            who.subscribe(keys.agent_reward(rid, 1))
+            who.subscribe(keys.agent_step(rid, 0))
+            who.subscribe(keys.agent_step(rid, 1))
             who.token(keys.alive(rid, "agent", 1))
-        for key in (keys.env_step(rid), *(keys.agent_reward(rid, i) for i in range(N_AGENTS))):
-            ins.subscribe(key)
+        for i in range(N_AGENTS):
+            ins.subscribe(keys.agent_step(rid, i))
         # a token for an agent that is not in the run: delivered, it would make the env server wait for "agent 7"
         # at every barrier (a forged token for agent 2, alive anyway, would merge with the real one unnoticed)
         ins.token(keys.alive(rid, "agent", 7))
 
-        # the insider's link is up and live: it gets steps (agent 1 may subscribe to them)
-        wait_until(lambda: ins.peers() >= 1 and ins.counts()["samples"].get(keys.env_step(rid), 0) > 0, 30,
+        # the insider's link is up and live: it gets agent 1's steps (agent 1 may subscribe to them)
+        wait_until(lambda: ins.peers() >= 1 and ins.counts()["samples"].get(keys.agent_step(rid, 1), 0) > 0, 30,
                    "the insider to receive a step")
-        # the env server's subscriber of agent/*/action is known to the insider: its put on agent/2/action is really
-        # sent over the link (not dropped locally for want of a route); only the receiving side's ACL can stop it
-        assert ins.matching(keys.agent_action(rid, 2))
-        # likewise agent 0's verdict subscriber: a verdict in agent 2's name would really be sent
-        assert ins.matching(keys.agent_verdict(rid, 0, 2))
+        # the env server's subscriber of env/** is known to the insider: its put on env/action/2 is really sent over
+        # the link (not dropped locally for want of a route); only the receiving side's ACL can stop it
+        assert ins.matching(keys.env_action(rid, 2))
+        # likewise agent 0's inbox: a verdict or parameters in agent 2's name would really be sent
+        assert ins.matching(keys.agent_verdict(rid, 0, 2)) and ins.matching(keys.agent_params(rid, 0, 2))
 
         now = len(rows(out / "metrics.csv"))
         forged_as_2 = encode(Action(episode=now + 20, t=0, action=np.zeros(2, np.float32)), rid, 2)
         forged_as_1 = encode(Action(episode=now + 20, t=0, action=np.zeros(2, np.float32)), rid, 1)
         forged_verdict = encode(Verdict(round=0, got=False), rid, 2)
+        forged_params = {j: encode(Params(round=now + 5, tensors={"actor": np.zeros(4, np.float32)}), rid, j)
+                         for j in (1, 2)}
         for _ in range(5):
             for who in outs:
-                who.put(keys.agent_action(rid, 1), b"\x00 garbage from an outsider")
-                who.put(keys.agent_action(rid, 1), forged_as_1)
-                # arriving, these would be counted by agent 0 (a stale round 0, a bad selector) or answered (agent 0
-                # holds a query for a coming round, then sends its parameters or 'not a neighbour')
-                who.query(keys.params_selector(rid, 0, 0, 1))
-                who.query(f"{keys.agent_params(rid, 0, 1)}?round=abc")
-                who.query(keys.params_selector(rid, 0, now + 5, 1), timeout_s=10.0)
+                who.put(keys.env_action(rid, 1), b"\x00 garbage from an outsider")
+                who.put(keys.env_action(rid, 1), forged_as_1)
+                # arriving, these would be counted by agent 0 (a round ahead, then 'not a neighbour' or a bad shape)
+                who.put(keys.agent_params(rid, 0, 1), forged_params[1])
+                who.put(keys.agent_params(rid, 0, 1), b"\x00 garbage parameters")
                 who.query(keys.env_spec(rid))
-            ins.put(keys.agent_action(rid, 2), forged_as_2)
-            ins.put(keys.agent_action(rid, 2), b"\x00 garbage as agent 2")
-            # a verdict as agent 2 ("I did not get your round-0 parameters"), and parameter queries as agent 2:
-            # arriving, agent 0 would count the stale verdict and the stale or bad queries
+            ins.put(keys.env_action(rid, 2), forged_as_2)
+            ins.put(keys.env_action(rid, 2), b"\x00 garbage as agent 2")
+            # a verdict and parameters as agent 2: arriving, agent 0 would count them
             ins.put(keys.agent_verdict(rid, 0, 2), forged_verdict)
-            ins.query(keys.params_selector(rid, 0, 0, 2))
-            ins.query(f"{keys.agent_params(rid, 0, 2)}?round=abc")
+            ins.put(keys.agent_params(rid, 0, 2), forged_params[2])
             time.sleep(0.3)
         for _ in range(CONTROL_PUTS):
-            ins.put(keys.agent_action(rid, 1), b"\x00 garbage agent 1 may send")
-        # agent 1's rewards reach the insider (positive control); anything forged gets time to land
-        wait_until(lambda: ins.counts()["samples"].get(keys.agent_reward(rid, 1), 0) > 0, 20,
-                   "the insider to receive agent 1's reward")
+            ins.put(keys.env_action(rid, 1), b"\x00 garbage agent 1 may send")
+        # agent 1's steps reach the insider (positive control); anything forged gets time to land
+        wait_until(lambda: ins.counts()["samples"].get(keys.agent_step(rid, 1), 0) > 0, 20,
+                   "the insider to receive agent 1's steps")
         time.sleep(1.5)
         return ({who.name: who.peers() for who in outs}, {name: who.counts() for name, who in intruders.items()})
     finally:
@@ -164,7 +163,7 @@ def _check(out: Path, rid: str, outsider_peers: dict, counts: dict) -> None:
         for k, r in enumerate(mine):
             takers = sorted(j for j in range(N_AGENTS) if i in id_list(agent_rows[j][k]["received_from"]))
             assert [int(x) for x in r["sent_to"].split(";") if x] == takers, (i, k)
-        # nothing any intruder sent reached an agent (a held params query, a bad selector, a stale round ...)
+        # nothing any intruder sent reached an agent (forged parameters or verdicts, garbage ...)
         rejects = {k: int(v) for k, v in last.items() if k.startswith("rejected_")}
         assert rejects and not any(rejects.values()), (i, rejects)
 
@@ -187,8 +186,8 @@ def _check(out: Path, rid: str, outsider_peers: dict, counts: dict) -> None:
             (who, counts[who])
     # (c) the insider got what agent 1 may get, and nothing of agents 0 and 2
     ins = counts["insider_agent_1"]["samples"]
-    assert ins.get(keys.env_step(rid), 0) > 0 and ins.get(keys.agent_reward(rid, 1), 0) > 0, ins
-    assert ins.get(keys.agent_reward(rid, 0), 0) == 0 and ins.get(keys.agent_reward(rid, 2), 0) == 0, ins
+    assert ins.get(keys.agent_step(rid, 1), 0) > 0, ins
+    assert ins.get(keys.agent_step(rid, 0), 0) == 0 and ins.get(keys.agent_step(rid, 2), 0) == 0, ins
 
 
 def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None):

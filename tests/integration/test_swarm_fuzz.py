@@ -5,7 +5,7 @@ overwritten, inserted and deleted bytes, truncations, and msgpack-level edits of
 dropped, retyped, renamed, nested, oversized) and keeps those that the protocol's own decoder rejects, with the
 reason it gives (a mutant that still decodes is not sent: it would be a valid forgery, which is the access
 control's business, tests/integration/test_security.py). Every mutant goes to the key its kind travels on:
-steps, rewards, actions, verdicts and control messages as puts; ready reports, parameter queries and topology
+each agent's steps, pushed parameters, verdicts, control messages, actions and ready reports as puts; topology
 queries as gets. Then:
 
 * no process crashes and the run finishes every episode with every agent;
@@ -27,7 +27,7 @@ import zenoh
 from swarm_helpers import (FAST, config, finish, hostile_peer, launcher_log, rows, swarm, wait_for_file, wait_peers,
                            wait_rows)
 from swarm_proto import keys
-from swarm_proto.messages import (Action, Control, ProtocolError, Ready, Reject, Reward, Step, Verdict, check_index,
+from swarm_proto.messages import (Action, Control, Params, ProtocolError, Ready, Reject, Step, Verdict, check_index,
                                   decode, encode)
 
 pytestmark = pytest.mark.timeout(420)
@@ -100,22 +100,6 @@ def rejected_mutants(base: bytes, expect: type, rid: str, src, count: int, rng: 
     return out
 
 
-def bad_round_parameters(rng: np.random.Generator, count: int):
-    """Selector parameters of a parameter query whose round is missing or not an integer (all FIELD rejects)."""
-    alphabet = list(string.ascii_letters + string.digits + "._-")
-    out = []
-    while len(out) < count:
-        value = "".join(rng.choice(alphabet, int(rng.integers(0, 12))))
-        name = "round" if rng.random() < 0.8 else "".join(rng.choice(list(string.ascii_lowercase), 5))
-        extra = ";from=1" if rng.random() < 0.3 else ""
-        text = f"{name}={value}{extra}"
-        try:
-            int(keys.parse_selector_params(text)["round"])
-        except (KeyError, ValueError):
-            out.append(text)
-    return out
-
-
 def bad_topology_keys(rid: str, rng: np.random.Generator, count: int):
     """Topology query keys the service cannot use: a round or agent chunk that is no integer, or agent >= N."""
     alphabet = list(string.ascii_lowercase + string.digits)
@@ -153,14 +137,17 @@ def test_thousands_of_mutants_on_every_key_are_each_counted_and_the_run_goes_on(
         digest = np.zeros(cfg["learner"]["digest_size"], np.float32)
         wait_rows(out / "metrics.csv", 3, proc)
         agents = [f"agent_{i}" for i in range(N)]
+        obs = np.zeros((N, OBS_DIM), np.float32)
         puts = [  # (kind, key, base message, sender, receivers)
-            ("step", keys.env_step(rid), Step(0, 0, np.zeros((N, OBS_DIM), np.float32), None, False, False), "env",
-             agents),
-            ("control", keys.env_control(rid), Control("stop", 0), "env", [*agents, "topology"]),
+            *[(f"step_{i}", keys.agent_step(rid, i), Step(0, 0, obs, None, 0.0, 0.0, False, False), "env",
+               [f"agent_{i}"]) for i in range(N)],
+            ("control", keys.agent_control(rid, "*"), Control("stop", 0), "env", agents),
+            ("topology_control", keys.topology_control(rid), Control("stop", 0), "env", ["topology"]),
             ("verdict", keys.agent_verdict(rid, 0, 1), Verdict(0, True), 1, ["agent_0"]),
-            *[(f"reward_{i}", keys.agent_reward(rid, i), Reward(0, 0, 0.0, 0.0), "env", [f"agent_{i}"])
-              for i in range(N)],
-            *[(f"action_{j}", keys.agent_action(rid, j), Action(0, 0, np.zeros(ACT_DIM, np.float32)), j, ["env"])
+            ("params", keys.agent_params(rid, 2, 1), Params(0, {"actor": np.zeros(8, np.float32)}), 1, ["agent_2"]),
+            *[(f"action_{j}", keys.env_action(rid, j), Action(0, 0, np.zeros(ACT_DIM, np.float32)), j, ["env"])
+              for j in range(N)],
+            *[(f"ready_{j}", keys.env_ready(rid, j), Ready(episode=0, stats={}, digest=digest), j, ["env"])
               for j in range(N)],
         ]
         with hostile_peer(cfg) as session:
@@ -173,12 +160,6 @@ def test_thousands_of_mutants_on_every_key_are_each_counted_and_the_run_goes_on(
                     count(receivers, reason)
                 sent[kind] = len(mutants)
             gets = []
-            for j in range(N):
-                base = encode(Ready(episode=0, stats={}, digest=digest), rid, j)
-                for payload, reason in rejected_mutants(base, Ready, rid, j, PER_KIND // N, rng):
-                    gets.append((keys.env_ready(rid, j), payload, ["env"], reason))
-            for text in bad_round_parameters(rng, PER_KIND):
-                gets.append((f"{keys.agent_params(rid, 2, 1)}?{text}", None, ["agent_2"], Reject.FIELD.value))
             for key in bad_topology_keys(rid, rng, PER_KIND):
                 gets.append((key, None, ["topology"], Reject.FIELD.value))
             answers = {"ok": 0, "err": 0}

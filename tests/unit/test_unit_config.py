@@ -9,7 +9,7 @@ import pytest
 from agent_node.config import TABLE2_PER_TASK, LearnerConfig
 from swarm_proto.config import (RunConfig, add_dataclass_args, build, overrides_from_args, read_section,
                                 settings_differences, shared_settings, write_config)
-from swarm_proto.session import NetConfig
+from swarm_proto.net import NetConfig
 
 
 @dataclasses.dataclass

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from swarm_proto import messages as m
 from swarm_proto.messages import (MAX_MESSAGE_BYTES, MESSAGE_TYPES, SCHEMA_VERSION, Ack, Action, Control, Neighbours,
-                                  Params, ProtocolError, Ready, Reject, RejectCounter, Reward, Step, Verdict, check_index,
+                                  Params, ProtocolError, Ready, Reject, RejectCounter, Step, Verdict, check_index,
                                   check_shape, decode, decode_any_sender, encode)
 
 RUN = "run-1"
@@ -20,8 +20,8 @@ def _samples():
     rng = np.random.default_rng(0)
     return {
         "step": (Step(episode=3, t=7, obs=rng.normal(size=(3, 5)).astype(np.float32),
-                      joint_action=rng.uniform(-1, 1, (3, 2)).astype(np.float32), done=False, terminated=False), "env"),
-        "reward": (Reward(episode=3, t=7, reward=-1.25, cost=0.5), "env"),
+                      joint_action=rng.uniform(-1, 1, (3, 2)).astype(np.float32), reward=-1.25, cost=0.5, done=False,
+                      terminated=False), "env"),
         "action": (Action(episode=3, t=7, action=np.array([0.5, -0.25], np.float32)), 2),
         "ready": (Ready(episode=4, stats={"loss_actor": 0.5, "qc_mean": -2.0},
                         digest=rng.normal(size=256).astype(np.float32)), 1),
@@ -74,8 +74,7 @@ def _reason(payload, expect, src="env"):
 
 # --- round trips -------------------------------------------------------------------------------------------
 def test_message_types_registry():
-    assert set(MESSAGE_TYPES) == {"step", "reward", "action", "ready", "ack", "params", "neighbours", "verdict",
-                                  "control"}
+    assert set(MESSAGE_TYPES) == {"step", "action", "ready", "ack", "params", "neighbours", "verdict", "control"}
     assert set(SAMPLES) == set(MESSAGE_TYPES)
 
 
@@ -87,7 +86,8 @@ def test_round_trip_every_message_type(name):
 
 
 def test_round_trip_step_without_joint_action():
-    msg = Step(episode=0, t=0, obs=np.zeros((2, 3), np.float32), joint_action=None, done=True, terminated=True)
+    msg = Step(episode=0, t=0, obs=np.zeros((2, 3), np.float32), joint_action=None, reward=0.0, cost=0.0, done=True,
+               terminated=True)
     out = decode(encode(msg, RUN, "env"), Step, RUN, "env")
     assert out.joint_action is None and out.done is True and out.terminated is True
 
@@ -141,8 +141,9 @@ def test_arrays_travel_as_raw_bytes_in_extension_type_one():
 
 
 def test_float_field_accepts_an_int_as_float():
-    payload = _pack(_envelope("reward", {"episode": 0, "t": 1, "reward": 3, "cost": 0}))
-    out = decode(payload, Reward, RUN, "env")
+    body = {"episode": 0, "t": 1, "obs": np.zeros((1, 2), np.float32), "joint_action": None, "reward": 3, "cost": 0,
+            "done": False, "terminated": False}
+    out = decode(_pack(_envelope("step", body)), Step, RUN, "env")
     assert out.reward == 3.0 and type(out.reward) is float and type(out.cost) is float
 
 
@@ -174,7 +175,7 @@ def test_reject_schema_version():
 
 
 def test_reject_msg_type():
-    msg, src = SAMPLES["reward"]
+    msg, src = SAMPLES["control"]
     assert _reason(encode(msg, RUN, src), Step) == Reject.MSG_TYPE
     assert _reason(_pack(_envelope(msg_type="bogus")), Control) == Reject.MSG_TYPE
 
@@ -199,13 +200,13 @@ def test_reject_field_missing_extra_and_wrong_types():
     assert _reason(_pack(_envelope(body={"command": 5, "episode": 1})), Control) == Reject.FIELD
     assert _reason(_pack(_envelope(body={"command": "stop", "episode": True})), Control) == Reject.FIELD
     assert _reason(_pack(_envelope(body={"command": "stop", "episode": 1.0})), Control) == Reject.FIELD
-    step = {"episode": 0, "t": 0, "obs": np.zeros(2, np.float32), "joint_action": None, "done": 1,
-            "terminated": False}
+    step = {"episode": 0, "t": 0, "obs": np.zeros(2, np.float32), "joint_action": None, "reward": 0.0, "cost": 0.0,
+            "done": 1, "terminated": False}
     assert _reason(_pack(_envelope("step", step)), Step) == Reject.FIELD  # 1 is not a bool
     step.update(done=False, obs=None)
     assert _reason(_pack(_envelope("step", step)), Step) == Reject.FIELD  # obs is not optional
-    reward = {"episode": 0, "t": 0, "reward": True, "cost": 0.0}
-    assert _reason(_pack(_envelope("reward", reward)), Reward) == Reject.FIELD
+    step.update(obs=np.zeros(2, np.float32), done=False, reward=True)
+    assert _reason(_pack(_envelope("step", step)), Step) == Reject.FIELD  # True is not a number
     nb = {"round": 0, "agent": 0, "neighbours": [1, True], "weights": np.zeros(2), "self_weight": 0.5}
     assert _reason(_pack(_envelope("neighbours", nb, src="topology")), Neighbours, "topology") == Reject.FIELD
     params = {"round": 0, "tensors": {"actor": [1.0, 2.0]}}
@@ -238,16 +239,25 @@ def test_reject_shape():
 
 
 def test_reject_non_finite_arrays_and_floats():
-    nan_obs = Step(episode=0, t=0, obs=np.array([[0.0, np.nan]], np.float32), joint_action=None, done=False,
-                   terminated=False)
+    nan_obs = Step(episode=0, t=0, obs=np.array([[0.0, np.nan]], np.float32), joint_action=None, reward=0.0, cost=0.0,
+                   done=False, terminated=False)
     assert _reason(encode(nan_obs, RUN, "env"), Step) == Reject.NON_FINITE
     inf_action = Step(episode=0, t=1, obs=np.zeros((1, 2), np.float32),
-                      joint_action=np.array([[np.inf, 0.0]], np.float32), done=False, terminated=False)
+                      joint_action=np.array([[np.inf, 0.0]], np.float32), reward=0.0, cost=0.0, done=False,
+                      terminated=False)
     assert _reason(encode(inf_action, RUN, "env"), Step) == Reject.NON_FINITE
-    assert _reason(encode(Reward(episode=0, t=0, reward=float("nan"), cost=0.0), RUN, "env"), Reward) \
+    obs = np.zeros((1, 2), np.float32)
+    assert _reason(encode(Step(0, 1, obs, None, float("nan"), 0.0, False, False), RUN, "env"), Step) \
         == Reject.NON_FINITE
-    assert _reason(encode(Reward(episode=0, t=0, reward=0.0, cost=float("-inf")), RUN, "env"), Reward) \
+    assert _reason(encode(Step(0, 1, obs, None, 0.0, float("-inf"), False, False), RUN, "env"), Step) \
         == Reject.NON_FINITE
+    # the one-pass check finds one NaN or Inf among many values, in float32 and float64 alike
+    for dtype in (np.float32, np.float64):
+        big = np.ones(100_000, dtype)
+        big[77_777] = np.inf
+        with pytest.raises(ProtocolError):
+            m.check_finite(big)
+    m.check_finite(np.full(1000, 1e300, np.float64))   # a float64 sum that overflows, yet every value is finite
     ready = Ready(episode=0, stats={"loss": float("nan")}, digest=np.zeros(2, np.float32))
     assert _reason(encode(ready, RUN, 0), Ready, 0) == Reject.NON_FINITE
     params = Params(round=0, tensors={"actor": np.array([1.0, np.nan], np.float32)})

@@ -1,7 +1,8 @@
 """The Zenoh session factory: our defaults, and a user's own config file taking precedence."""
 import json
 
-from swarm_proto.session import NetConfig, zenoh_config
+from swarm_proto.net import NetConfig
+from swarm_transport.session import zenoh_config
 
 
 def get(conf, key):
