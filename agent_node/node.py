@@ -26,7 +26,7 @@ from agent_node.algorithms import algo
 from agent_node.config import LearnerConfig
 from agent_node.consensus import Sketch
 from agent_node.csvlog import CsvLog
-from agent_node.exchange import ParameterExchange, RoundReport, check_params
+from agent_node.exchange import ParameterExchange, RoundReport
 from agent_node.factory import TaskMismatch, make_learner
 from agent_node.link import AgentLink, Stopped
 from agent_node.replay import EpisodeReplay
@@ -41,7 +41,7 @@ OVERTAKEN = object()    # a later episode started while we waited for a step of 
 RETRY_S = 0.02          # pause before re-asking a queryable that was not (yet) reachable
 READY_RESEND_S = 1.0    # a ready report is put again this often until its episode starts (a lost put costs 1 s)
 
-__all__ = ["AgentNode", "Stopped", "check_params", "main"]
+__all__ = ["AgentNode", "Stopped", "main"]
 
 
 class AgentNode:

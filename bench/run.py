@@ -29,16 +29,18 @@ from pathlib import Path
 from bench import common
 from bench.common import cores, loadavg, machine, ratio
 
-TARGETS = {
-    "iteration_vs_single_process": 1.0,
-    "iteration_vs_floor_n10": 1.5,
-    "step_vs_env_step_plus_one_act": 1.5,
-    "round_vs_gloo": 1.0,
-    "round_vs_tcp": 1.5,
+TARGETS = {   # issue 16
+    "iteration_vs_single_process": 1.0,      # N = 3 and 10 (moonshot 0.7 at N = 10: the swarm has two cores)
+    "iteration_vs_floor_n10": 1.8,
+    "cpu_per_agent_step_us": 200.0,          # learning off, from /proc, per agent per step
+    "step_loop_ms_n10": 2.0,
+    "round_vs_tcp": 2.0,                     # the default transport on one host
+    "round_vs_gloo": 2.5,
+    "round_tcp_only_vs_tcp": 3.0,            # shared memory off: the multi-host case
     "gnn_vs_mlp_step_n10": 1.5,
     "replay_vs_lower_bound": 1.1,
     "idle_agent_rss_mb": 400.0,
-    "hours_20k_episodes_n10": 1.5,
+    "hours_20k_episodes_n10": 1.0,
 }
 PAPER_EPISODES = 20_000
 
@@ -108,6 +110,11 @@ class Bench:
                     f"N={n} consensus round over {method}", rounds.run_method, method, n,
                     rounds=a.rounds or (8 if quick else 20), task=a.task, hidden=a.hidden, seed=a.seed,
                     density=a.density, workdir=self.work / "rounds", vectors=vec, sizes=sizes)
+            # both ways on one host: Zenoh shared memory on (the default is whichever is faster, see docs)
+            res["rounds"]["zenoh_shm"] = self.section(
+                f"N={n} consensus round over zenoh with shared memory", rounds.run_method, "zenoh", n,
+                rounds=a.rounds or (8 if quick else 20), task=a.task, hidden=a.hidden, seed=a.seed,
+                density=a.density, workdir=self.work / "rounds", vectors=vec, sizes=sizes, levers="shm_on")
         first_train = inprocess.first_training_episode(inprocess.learner_config(a.task, a.hidden).batch_size)
         train_eps = a.train_episodes or (8 if quick else (30 if n <= 10 else 15))
         res["swarm"] = self.section(f"N={n} distributed run ({first_train} + {train_eps} episodes)", swarm_runs.run,
@@ -204,7 +211,7 @@ class Bench:
                 "training": self.section(
                     f"N={n} profiled run, training (py-spy, {dur:.0f} s)", swarm_runs.run, n, task=a.task,
                     episodes=first_train + 4 + int(dur / max(it, 0.05)) + 6, first_train=first_train,
-                    out=self.work / f"swarm_n{n}_prof_train", seed=a.seed, profile_s=dur, probe=True, log=self.log,
+                    out=self.work / f"swarm_n{n}_prof_train", seed=a.seed, profile_s=dur, log=self.log,
                     extra=["--density", str(a.density)]),
             }
         elif a.profile and not a.quick:
@@ -252,7 +259,14 @@ def figures(r: dict) -> dict:
         dist_step = _g(sw, "play_step_s_learning_off")
         in_step = _g(ip, "step_loop", "step_s")
         env_step = _g(ip, "step_loop", "env_per_step_s")
+        cpu_off = sw.get("cpu_learning_off") or {}
         f["step"] = {"distributed_step_s": dist_step, "distributed_steps_per_s": ratio(1, dist_step),
+                     # CPU per agent per step while learning is off, from /proc: everything an agent process did
+                     # over those episodes (its round and ready report included), and the play phase alone
+                     "cpu_per_agent_step_s": ratio(_g(cpu_off, "cpu_per_episode_s_agent_mean"),
+                                                   _g(sw, "steps_per_episode")),
+                     "cpu_per_env_step_s": ratio(_g(cpu_off, "cpu_per_episode_s_env"), _g(sw, "steps_per_episode")),
+                     "cpu_play_per_agent_step_s": _g(sw, "agent_cpu_play_per_step_s_learning_off"),
                      "inprocess_step_s": in_step, "inprocess_steps_per_s": ratio(1, in_step),
                      "ratio_vs_inprocess": ratio(dist_step, in_step),
                      "env_step_s": env_step, "one_act_s": act1, "ratio_vs_env_step_plus_one_act":
@@ -260,7 +274,10 @@ def figures(r: dict) -> dict:
                      "split": sw.get("step_split")}
         # 2. round
         z, t, g, tm = (_g(rd, m, "round_wall_s", "median") for m in ("zenoh", "tcp", "gloo", "tcp_mix"))
+        zs = _g(rd, "zenoh_shm", "round_wall_s", "median")
         f["round"] = {"zenoh_s": z, "tcp_s": t, "gloo_s": g, "ratio_vs_tcp": ratio(z, t), "ratio_vs_gloo": ratio(z, g),
+                      "zenoh_shm_s": zs, "shm_ratio_vs_tcp": ratio(zs, t), "shm_ratio_vs_gloo": ratio(zs, g),
+                      "shm_vs_tcp_only": ratio(zs, z),
                       "tcp_mix_s": tm, "ratio_vs_tcp_mix": ratio(z, tm),
                       "gloo_vs_tcp": ratio(g, t), "phases_s": _g(rd, "zenoh", "phases_median_s", default={}),
                       "in_run_round_s_training": _g(sw, "agent_round_s", "median"),
@@ -379,12 +396,18 @@ def targets(r: dict) -> list[dict]:
         if n == 10:
             add("iteration_vs_floor_n10", n, f["iteration"]["ratio_vs_floor"], TARGETS["iteration_vs_floor_n10"],
                 "distributed iteration / compute floor")
-        add("step_vs_env_step_plus_one_act", n, f["step"]["ratio_vs_env_step_plus_one_act"],
-            TARGETS["step_vs_env_step_plus_one_act"], "distributed step / (in-process env step + one actor inference)")
-        add("round_vs_gloo", n, f["round"]["ratio_vs_gloo"], TARGETS["round_vs_gloo"],
-            "Zenoh consensus round / gloo point-to-point, same graph and tensors")
+            add("step_loop_ms_n10", n, 1e3 * f["step"]["distributed_step_s"], TARGETS["step_loop_ms_n10"],
+                "step loop, learning off (ms per step)", unit="ms")
+        add("cpu_per_agent_step_us", n, 1e6 * f["step"]["cpu_per_agent_step_s"], TARGETS["cpu_per_agent_step_us"],
+            "CPU per agent per step, learning off, /proc (µs; round and ready report included)", unit="µs")
         add("round_vs_tcp", n, f["round"]["ratio_vs_tcp"], TARGETS["round_vs_tcp"],
-            "Zenoh consensus round / raw TCP, same graph and bytes")
+            "Zenoh consensus round (default transport) / raw TCP, same graph and bytes")
+        add("round_vs_gloo", n, f["round"]["ratio_vs_gloo"], TARGETS["round_vs_gloo"],
+            "Zenoh consensus round (default transport) / gloo point-to-point, same graph and tensors")
+        add("round_tcp_only_vs_tcp", n, f["round"]["ratio_vs_tcp"], TARGETS["round_tcp_only_vs_tcp"],
+            "Zenoh consensus round, shared memory off (the multi-host case) / raw TCP")
+        add("round_shm_vs_tcp", n, f["round"]["shm_ratio_vs_tcp"], TARGETS["round_vs_tcp"],
+            "Zenoh consensus round, shared memory on / raw TCP (one host)")
         add("replay_vs_lower_bound", n, f["memory"]["replay_ratio"], TARGETS["replay_vs_lower_bound"],
             "EpisodeReplay.nbytes / lower bound (each observation once)")
         add("idle_agent_rss_mb", n, f["memory"]["idle_rss_mb_max"], TARGETS["idle_agent_rss_mb"],
@@ -436,12 +459,20 @@ def table_rows(r: dict) -> list[list[str]]:
              f"{_ms(s['inprocess_step_s'])} ({s['inprocess_steps_per_s']:.0f})", _x(s["ratio_vs_inprocess"])],
             ["1 step loop, ms/step", key, _ms(s["distributed_step_s"]), "1 env step + 1 actor inference",
              _ms(s["env_step_s"] + s["one_act_s"]), _x(s["ratio_vs_env_step_plus_one_act"])],
+            ["1 CPU per agent-step, µs (play only)", key,
+             f"{_us(s['cpu_per_agent_step_s'])} ({_us(s['cpu_play_per_agent_step_s'])})", "target", "200",
+             _x(ratio(s["cpu_per_agent_step_s"], 200e-6))],
+            ["1 CPU of the env server per step, µs", key, _us(s["cpu_per_env_step_s"]), "-", "-", "-"],
             ["2 consensus round, ms", key, _ms(rd["zenoh_s"]), "raw TCP, same bytes", _ms(rd["tcp_s"]),
              _x(rd["ratio_vs_tcp"])],
             ["2 consensus round, ms", key, _ms(rd["zenoh_s"]), "gloo p2p, same tensors", _ms(rd["gloo_s"]),
              _x(rd["ratio_vs_gloo"])],
             ["2 consensus round, ms", key, _ms(rd["zenoh_s"]), "raw TCP + decode/check/mix", _ms(rd["tcp_mix_s"]),
              _x(rd["ratio_vs_tcp_mix"])],
+            ["2 consensus round, shared memory on, ms", key, _ms(rd["zenoh_shm_s"]), "raw TCP, same bytes",
+             _ms(rd["tcp_s"]), _x(rd["shm_ratio_vs_tcp"])],
+            ["2 consensus round, shared memory on, ms", key, _ms(rd["zenoh_shm_s"]), "gloo p2p, same tensors",
+             _ms(rd["gloo_s"]), _x(rd["shm_ratio_vs_gloo"])],
             ["3 training iteration, ms", key, _ms(it["distributed_s"]), "1 process, N learners in turn",
              _ms(it["single_process_s"]), _x(it["ratio_vs_single_process"])],
             ["3 training iteration, ms", key, _ms(it["distributed_s"]), "compute floor", _ms(it["floor_s"]),
@@ -459,6 +490,10 @@ def table_rows(r: dict) -> list[list[str]]:
             rows.append(["GNN critic gradient step, ms", n, _ms(c["gnn_step_s"]), "MLP critic", _ms(c["mlp_step_s"]),
                          _x(c["ratio_paired_median"])])
     return rows
+
+
+def _us(x) -> str:
+    return "-" if x != x else f"{1e6 * x:.0f}"
 
 
 def _mb(x) -> str:

@@ -48,7 +48,7 @@ def _f(row: dict, key: str) -> float:
         return float("nan")
 
 
-def run(n: int, *, task: str, episodes: int, first_train: int, out: Path, seed: int = 0, probe: bool = True,
+def run(n: int, *, task: str, episodes: int, first_train: int, out: Path, seed: int = 0, probe: bool = False,
         profile_s: float = 0.0, profile_from: int | None = None, extra: list[str] | None = None,
         levers: str = "", timeout_s: float = 600.0, log=print) -> dict:
     """Run a swarm of N agents for ``episodes`` episodes and measure it. ``first_train`` is the first episode
@@ -187,6 +187,9 @@ def analyse(out: Path, n: int, first_train: int, episodes: int) -> dict:
         "agent_round_s": stats(agent_col("round_s", train)),
         "agent_round_s_learning_off": stats(agent_col("round_s", off)),
         "agent_act_s": stats(agent_col("act_s", train)),
+        # the agents' own CPU clocks (process_time, every thread) around the play phase, per step
+        "agent_cpu_play_per_step_s_learning_off": (sum(agent_col("cpu_play_s", off)) / max(
+            sum(steps[e] for e in off) * n, 1)) if agents[0] and "cpu_play_s" in agents[0][0] else float("nan"),
         "params_messages_per_round": med([sent.get(e, 0) for e in train]),
         "missing_actions": missing, "neighbours_missing": neigh_missing,
         "steps_per_episode": med(steps),

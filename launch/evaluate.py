@@ -120,35 +120,17 @@ class TeamPolicy:
         return dict(sorted(found.items(), key=lambda kv: kv[1][0]))
 
     def _load(self, name: str, acting_for: list[int]) -> None:
-        path = self.run_dir / "checkpoints" / f"{name}.pt"
-        if not path.exists():
-            raise EvalError(f"missing checkpoint {path} (has the run written one yet?)")
+        from agent_node import checkpoint
+        from agent_node.factory import make_learner
         try:
-            state = torch.load(path, weights_only=True)
-        except Exception as err:  # noqa: BLE001 - any unreadable file is the same one-line error
-            raise EvalError(f"cannot read checkpoint {path}: {err}") from None
-        if state.get("algo") != self.spec.name or state.get("name") != name:
-            raise EvalError(f"{path} is the checkpoint of {state.get('name')} ({state.get('algo')}), "
-                            f"expected {name} ({self.spec.name})")
-        n = self.run.n_agents
-        agent = acting_for[0] if self.spec.decentralized else -1
-        if self.spec.linear:
-            from agent_node.linear import LinearDPDAC
-            from agent_node.node import _arrays
-            learner = LinearDPDAC(agent=agent, n_agents=n, obs_dim=self.obs_dim, n_actions=self.n_actions,
-                                  cfg=self.linear_cfg, seed=0)
-            learner.load_state_dict(_arrays(state["learner"]))
-        elif self.spec.decentralized:
-            from agent_node.learner import Learner
-            learner = Learner(agent=agent, n_agents=n, obs_dim=self.obs_dim, act_dim=self.act_dim, cfg=self.cfg,
-                              episode_length=self.run.episode_length, seed=0)
-            learner.load_state_dict(state["learner"])
-        else:
-            from agent_node.central import CentralLearner
-            learner = CentralLearner(n_agents=n, obs_dim=self.obs_dim, act_dim=self.act_dim, cfg=self.cfg,
-                                     episode_length=self.run.episode_length, seed=0,
-                                     shared_actor=self.spec.shared_actor)
-            learner.load_state_dict(state["learner"])
+            state = checkpoint.load(checkpoint.checkpoint_path(self.run_dir, name), name=name, algo=self.spec.name)
+        except checkpoint.CheckpointError as err:
+            raise EvalError(str(err)) from None
+        learner = make_learner(self.spec, agent=acting_for[0] if self.spec.decentralized else -1,
+                               n_agents=self.run.n_agents, obs_dim=self.obs_dim, act_dim=self.act_dim,
+                               n_actions=self.n_actions, cfg=self.cfg, episode_length=self.run.episode_length, seed=0,
+                               linear_cfg=self.linear_cfg)
+        learner.load_state_dict(checkpoint.to_arrays(state["learner"]) if self.spec.linear else state["learner"])
         self.learners[name] = learner
         self.acting_for[name] = acting_for
         self.checkpoint_episode[name] = int(state.get("next_episode", -1))

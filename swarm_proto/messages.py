@@ -27,6 +27,7 @@ SCHEMA_VERSION = 2   # 2: per-agent Step with the agent's reward and cost; no Re
 MAX_MESSAGE_BYTES = 64 * 1024 * 1024
 ARRAY_EXT = 1
 _DTYPES = {"<f4", "<f8", "<i4", "<i8", "|u1", "|b1"}
+_NP_DTYPES = {name: np.dtype(name) for name in _DTYPES}
 
 log = logging.getLogger(__name__)
 
@@ -239,16 +240,18 @@ def _ext_hook(code: int, data: bytes) -> Any:
         raise ProtocolError(Reject.SHAPE, f"bad array shape {shape!r}")
     if not isinstance(raw, bytes):
         raise ProtocolError(Reject.DECODE, "array data is not bytes")
-    dt = np.dtype(dtype)
+    dt = _NP_DTYPES[dtype]
     if math.prod(shape) * dt.itemsize != len(raw):
         raise ProtocolError(Reject.SHAPE, f"{len(raw)} bytes do not fill shape {shape} of {dtype}")
     return np.frombuffer(raw, dtype=dt).reshape(shape)
 
 
-def _check_field(name: str, kind: str, value: Any) -> Any:
-    def bad(what: str) -> ProtocolError:
-        return ProtocolError(Reject.FIELD, f"field {name!r} {what}")
+def _bad(name: str, what: str) -> ProtocolError:
+    return ProtocolError(Reject.FIELD, f"field {name!r} {what}")
 
+
+def _check_field(name: str, kind: str, value: Any) -> Any:
+    bad = lambda what: _bad(name, what)   # noqa: E731 - only built on the way to an error
     if kind == INT:
         if not isinstance(value, int) or isinstance(value, bool):
             raise bad("is not an int")
@@ -287,6 +290,11 @@ def _check_field(name: str, kind: str, value: Any) -> Any:
     return value
 
 
+_ENVELOPE = frozenset(("v", "type", "run", "src", "body"))
+_ENVELOPE_TYPES = (("v", (int,), Reject.SCHEMA_VERSION), ("type", (str,), Reject.MSG_TYPE),
+                   ("run", (str,), Reject.RUN_ID), ("src", (int, str), Reject.SENDER))
+
+
 def decode(payload: bytes, expect: type, run_id: str, src: str | int) -> Any:
     """Decode one message of type ``expect`` for run ``run_id``, sent by ``src``."""
     msg, sender = decode_any_sender(payload, expect, run_id)
@@ -305,10 +313,9 @@ def decode_any_sender(payload: bytes, expect: type, run_id: str) -> tuple[Any, A
         raise
     except Exception as exc:  # noqa: BLE001 - every msgpack failure becomes a decode reject
         raise ProtocolError(Reject.DECODE, f"not msgpack ({type(exc).__name__})") from None
-    if not isinstance(envelope, dict) or not {"v", "type", "run", "src", "body"} <= envelope.keys():
+    if type(envelope) is not dict or not _ENVELOPE <= envelope.keys():
         raise ProtocolError(Reject.DECODE, "not a message envelope")
-    for name, kinds, reason in (("v", (int,), Reject.SCHEMA_VERSION), ("type", (str,), Reject.MSG_TYPE),
-                                ("run", (str,), Reject.RUN_ID), ("src", (int, str), Reject.SENDER)):
+    for name, kinds, reason in _ENVELOPE_TYPES:
         if type(envelope[name]) not in kinds:  # exact types: no bools, no arrays, nothing that compares oddly
             raise ProtocolError(reason, f"envelope field {name!r} is a {type(envelope[name]).__name__}")
     if envelope["v"] != SCHEMA_VERSION:
@@ -318,7 +325,7 @@ def decode_any_sender(payload: bytes, expect: type, run_id: str) -> tuple[Any, A
     if envelope["run"] != run_id:
         raise ProtocolError(Reject.RUN_ID, f"run {envelope['run']!r}")
     body = envelope["body"]
-    if not isinstance(body, dict) or set(body) != set(expect.FIELDS):
+    if type(body) is not dict or body.keys() != expect.FIELDS.keys():
         got = sorted(body) if isinstance(body, dict) else type(body).__name__
         raise ProtocolError(Reject.FIELD, f"body fields {got}, expected {sorted(expect.FIELDS)}")
     msg = expect(**{name: _check_field(name, kind, body[name]) for name, kind in expect.FIELDS.items()})
@@ -328,9 +335,12 @@ def decode_any_sender(payload: bytes, expect: type, run_id: str) -> tuple[Any, A
 def check_finite(arr: np.ndarray, name: str = "array") -> None:
     # the float64 sum of finite float32 values is finite, and NaN or Inf anywhere makes it NaN or Inf: one pass, no
     # temporary array; only a float64 array whose sum overflows is checked element by element
-    if arr.dtype.kind == "f" and arr.size and not math.isfinite(arr.sum(dtype=np.float64)):
-        if arr.dtype.itemsize < 8 or not np.isfinite(arr).all():
-            raise ProtocolError(Reject.NON_FINITE, f"{name} holds NaN or Inf")
+    if arr.dtype.kind != "f" or not arr.size:
+        return
+    # (a numpy reduction costs ~5 µs however small the array; an action or an observation is summed in Python)
+    total = sum(arr.ravel().tolist()) if arr.size <= 256 else arr.sum(dtype=np.float64)
+    if not math.isfinite(total) and (arr.dtype.itemsize < 8 or not np.isfinite(arr).all()):
+        raise ProtocolError(Reject.NON_FINITE, f"{name} holds NaN or Inf")
 
 
 def check_shape(arr: np.ndarray, shape: tuple, name: str = "array", dtype: str = "<f4") -> None:
