@@ -23,8 +23,9 @@ class ActorPerAgent(nn.Module):
         super().__init__()
         self.actors = nn.ModuleList(GaussianActor(obs_dim, act_dim, hidden) for _ in range(n_agents))
 
-    def sample(self, obs_BND: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        pairs = [actor.sample(obs_BND[..., j, :]) for j, actor in enumerate(self.actors)]
+    def sample(self, obs_BND: torch.Tensor,
+               generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        pairs = [actor.sample(obs_BND[..., j, :], generator) for j, actor in enumerate(self.actors)]
         return torch.stack([a for a, _ in pairs], dim=-2), torch.stack([lp for _, lp in pairs], dim=-1)
 
     def deterministic(self, obs_BND: torch.Tensor) -> torch.Tensor:

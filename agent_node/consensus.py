@@ -16,18 +16,23 @@ def mix(own: dict[str, np.ndarray], received: dict[int, dict[str, np.ndarray]], 
     w_self = self_weight + sum(w for j, w in weights.items() if j not in received)
     out = {}
     for name, x in own.items():
-        x64 = x.astype(np.float64)
         if clip > 0:
+            x64 = x.astype(np.float64)
             acc = x64.copy()
             for j, params in received.items():
                 diff = params[name].astype(np.float64) - x64
                 norm = float(np.linalg.norm(diff))
                 acc += weights[j] * (diff * min(1.0, clip / norm) if norm > 0 else diff)
+            out[name] = acc.astype(x.dtype)
         else:
-            acc = w_self * x64
+            # in the vectors' own precision (float32 parameters: a rounding of ~1e-7 of their size per round), in
+            # place: at 250k parameters and 4 neighbours this is ~0.5 ms, the float64 round trip was ~2.5 ms
+            acc = np.multiply(x, x.dtype.type(w_self) if x.dtype.kind == "f" else w_self)
+            tmp = np.empty_like(acc)
             for j, params in received.items():
-                acc += weights[j] * params[name].astype(np.float64)
-        out[name] = acc.astype(x.dtype)
+                np.multiply(params[name], acc.dtype.type(weights[j]), out=tmp)
+                acc += tmp
+            out[name] = acc.astype(x.dtype, copy=False)
     return out, w_self
 
 

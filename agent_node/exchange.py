@@ -10,8 +10,8 @@ failed link alike and the network average is preserved (NOTES-zenoh.md). Each en
 with one small Verdict per link direction; a push that arrives proves nothing about the other direction, so this
 is the fewest messages that let both ends decide alike without waiting out a timeout.
 
-No Zenoh here: the node hands in ``send_params(j, payload)`` and ``send_verdict(j, round, got)`` and feeds
-arrivals with ``offer`` and ``on_verdict``.
+No Zenoh here: the node hands in ``send_params(neighbours, payload)`` and ``send_verdict(j, round, got)`` and
+feeds arrivals with ``offer`` and ``on_verdict``.
 """
 from __future__ import annotations
 
@@ -58,7 +58,7 @@ class ParameterExchange:
     def __init__(self, *, round_k: int, agent: int, run_id: str, neighbours: list[int], weights: dict[int, float],
                  self_weight: float, own: dict[str, np.ndarray], shapes: dict[str, tuple], max_norm: float,
                  symmetric: bool, alive: set[int], rejects: RejectCounter,
-                 send_params: Callable[[int, bytes], None], send_verdict: Callable[[int, int, bool], None],
+                 send_params: Callable[[list[int], bytes], None], send_verdict: Callable[[int, int, bool], None],
                  dropped_in_transport: Callable[[int], bool] = lambda j: False):
         self.round, self.agent, self.rid = round_k, agent, run_id
         self.neighbours, self.weights, self.self_weight = list(neighbours), dict(weights), self_weight
@@ -75,10 +75,10 @@ class ParameterExchange:
 
     def start(self) -> None:
         """Push our parameters to every live round-k neighbour (encoded once)."""
-        payload = encode(Params(round=self.round, tensors=self.own), self.rid, self.agent)
-        for j in sorted(self.pending):
-            self._send_params(j, payload)
-            self.report.sent_to.append(j)
+        if not self.pending:
+            return
+        self.report.sent_to = sorted(self.pending)
+        self._send_params(self.report.sent_to, encode(Params(round=self.round, tensors=self.own), self.rid, self.agent))
 
     # --- arrivals --------------------------------------------------------------------------------------
     def offer(self, sender: int, params: Params) -> None:

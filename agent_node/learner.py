@@ -199,8 +199,8 @@ class Learner:
         """(ω^r, ω^c, θ, λ) as flat float32 vectors (and the target critics ω̄^r, ω̄^c with ``mix_targets``).
         λ itself is averaged, as in Algorithm 1 (not log λ)."""
         with torch.no_grad():
-            out = {name: parameters_to_vector(ps).numpy().astype(np.float32).copy()
-                   for name, ps in self._groups().items()}
+            # (torch.cat makes a new tensor: its numpy view is already a copy of the parameters, float32)
+            out = {name: parameters_to_vector(ps).numpy() for name, ps in self._groups().items()}
             if self.cfg.safe:
                 out["lambda"] = np.array([self.lam], np.float32)
         return out

@@ -37,8 +37,9 @@ class Stopped(Exception):
 
 class AgentLink:
     def __init__(self, session: zenoh.Session, *, run_id: str, n_agents: int, agent: int, acting_for: list[int],
-                 decentralized: bool, rejects: RejectCounter):
-        """``agent`` -1: the central learner, which acts for (and hears the steps of) every agent."""
+                 decentralized: bool, rejects: RejectCounter, shared_memory: bool = False):
+        """``agent`` -1: the central learner, which acts for (and hears the steps of) every agent. ``shared_memory``:
+        push parameters through one shared-memory buffer per round (the session must have it enabled)."""
         self.session, self.rid, self.n, self.agent = session, run_id, n_agents, agent
         self.acting_for, self.rejects = list(acting_for), rejects
         me = agent if agent >= 0 else "*"
@@ -53,6 +54,8 @@ class AgentLink:
         self._action_pubs = {j: session.declare_publisher(keys.env_action(run_id, j), congestion_control=BLOCK)
                              for j in self.acting_for}
         self._tokens: list = []
+        self._shm = None
+        self._shm_wanted = shared_memory
         self.stopping = False
         self.current_episode = 0
         self.obs_shape: tuple | None = None
@@ -82,8 +85,28 @@ class AgentLink:
             self.session.put(keys.env_ready(self.rid, j), encode(Ready(episode=episode, stats=stats, digest=digest),
                                                                  self.rid, j), congestion_control=BLOCK)
 
-    def put_params(self, j: int, payload: bytes) -> None:
-        self.session.put(keys.agent_params(self.rid, j, self.agent), payload, congestion_control=BLOCK)
+    def put_params(self, neighbours: list[int], payload: bytes) -> None:
+        """Push one round's encoded parameters to each of ``neighbours``. With shared memory the payload is copied
+        once into a shared buffer and every put sends a reference to it (a 1 MB put then takes ~10 µs instead of
+        waiting for its link to carry 1 MB); the buffer is freed when the last neighbour has read it."""
+        data = self._shared(payload) if neighbours else payload
+        for j in neighbours:
+            self.session.put(keys.agent_params(self.rid, j, self.agent), data, congestion_control=BLOCK)
+
+    def _shared(self, payload: bytes):
+        if not self._shm_wanted:
+            return payload
+        try:
+            if self._shm is None:   # room for a few rounds in flight (a slow reader holds its buffer a while)
+                from zenoh.shm import ShmProvider
+                self._shm = ShmProvider.default_backend(max(4 * len(payload), 1 << 20))
+            from zenoh.shm import GarbageCollect
+            buf = self._shm.alloc(len(payload), GarbageCollect())
+            buf[:] = payload
+            return zenoh.ZBytes(buf)
+        except Exception as err:  # noqa: BLE001 - pool full or no shared memory here: plain bytes still work
+            log.debug("shared memory push not possible (%s); sending bytes", err)
+            return payload
 
     def put_verdict(self, j: int, round_k: int, got: bool) -> None:
         self.session.put(keys.agent_verdict(self.rid, j, self.agent),
@@ -271,3 +294,4 @@ class AgentLink:
         for d in [*self._tokens, *self._action_pubs.values(), *self._decls]:
             d.undeclare()
         self.mailbox.close()
+        self._shm = None   # its segment in /dev/shm goes with it (the process ends with os._exit)

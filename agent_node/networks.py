@@ -75,10 +75,11 @@ class NumpyPolicy:
             h = np.maximum(w @ h + b, np.float32(0.0))
         mean = wm @ h + bm
         if deterministic:
-            return np.tanh(mean).astype(np.float32)
-        log_std = np.clip(ws @ h + bs, LOG_STD_MIN, LOG_STD_MAX)
+            return np.tanh(mean)
+        # (np.minimum/np.maximum, not np.clip: the same values without np.clip's Python-level wrappers, ~5 µs)
+        log_std = np.minimum(np.maximum(ws @ h + bs, LOG_STD_MIN), LOG_STD_MAX)
         noise = self.rng.standard_normal(mean.shape, dtype=np.float32)
-        return np.tanh(mean + np.exp(log_std) * noise).astype(np.float32)
+        return np.tanh(mean + np.exp(log_std) * noise)
 
 
 def squashed_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:

@@ -226,7 +226,8 @@ class AgentNode:
         mixed, report = ex.finish(clip=self.cfg.robust_clip)
         if report.missing:
             self.rejects.add(ProtocolError(Reject.TIMEOUT, f"round {round_k}: no link with {report.missing}"))
-        self.learner.load_consensus_vectors(mixed)
+        if report.received_from:   # with no link the mix is x_i itself: nothing to load
+            self.learner.load_consensus_vectors(mixed)
         self.counters["params_sent"] += len(report.sent_to)
         self.counters["params_received"] += len(report.received_from)
         self.counters["params_failed"] += len(report.missing)
@@ -251,6 +252,9 @@ class AgentNode:
         slot = self.link.steps.get((episode, t + 1))
         if slot is None or len(slot) < len(self.acting_for):
             return OVERTAKEN if any(e > episode for e, _ in self.link.steps) else None
+        if len(self.acting_for) == 1:
+            step = slot[self.agent]
+            return step, step.reward, step.cost
         steps = [slot[j] for j in self.acting_for]
         return steps[0], float(np.mean([s.reward for s in steps])), float(np.mean([s.cost for s in steps]))
 
@@ -406,7 +410,7 @@ class AgentNode:
         try:
             self.link = link = AgentLink(session, run_id=self.rid, n_agents=self.run.n_agents, agent=self.agent,
                                          acting_for=self.acting_for, decentralized=self.spec.decentralized,
-                                         rejects=self.rejects)
+                                         rejects=self.rejects, shared_memory=self.net.shared_memory)
             signal.signal(signal.SIGTERM, lambda *_: setattr(link, "stopping", True))
             ack = self.ask(keys.env_spec(self.rid), ("spec",),
                            lambda b: self.read_spec(decode(b, Ack, self.rid, "env")),

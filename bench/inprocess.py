@@ -106,8 +106,9 @@ def consensus_step(learners, round_k: int, seed: int, density: float) -> None:
     w = metropolis_weights(adj)
     for i, lr in enumerate(learners):
         nbrs, wts, self_w = neighbours_of(adj, w, i)
-        mixed, _ = mix(vecs[i], {j: vecs[j] for j in nbrs}, dict(zip(nbrs, wts.tolist())), self_w)
-        lr.load_consensus_vectors(mixed)
+        if nbrs:   # as the agent node: an agent with no link this round keeps its vectors as they are
+            mixed, _ = mix(vecs[i], {j: vecs[j] for j in nbrs}, dict(zip(nbrs, wts.tolist())), self_w)
+            lr.load_consensus_vectors(mixed)
 
 
 def training_iteration(n: int, *, task: str, hidden: int, seed: int, iterations: int, density: float = 0.4,

@@ -265,7 +265,7 @@ def _zenoh_setup(spec: dict, wd: Path):
     from swarm_proto.net import NetConfig
     run = RunConfig(run_id=spec["run_id"], task=spec["task"], n_agents=spec["n"], episodes=spec["rounds"] + 1,
                     seed=spec["seed"], out_dir=str(wd / "run"))
-    net = NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_on" in spec.get("levers", ""))
+    net = NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_off" not in spec.get("levers", ""))
     cfg = LearnerConfig(hidden=spec["hidden"]).resolved(spec["task"])
     return run, net, cfg
 
@@ -284,7 +284,7 @@ def worker_hub(spec: dict, wd: Path) -> None:
 
 
 def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
-    probe_levers = ",".join(x for x in spec.get("levers", "").split(",") if x and x != "shm_on")
+    probe_levers = ",".join(x for x in spec.get("levers", "").split(",") if x and x not in ("shm_on", "shm_off"))
     if probe_levers:
         from bench import probe
         probe.install(None, probe_levers, config=str(wd / "config.json"))
@@ -304,7 +304,7 @@ def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
     link = None
     try:
         node.link = link = AgentLink(session, run_id=run.run_id, n_agents=n, agent=rank, acting_for=[rank],
-                                     decentralized=True, rejects=node.rejects)
+                                     decentralized=True, rejects=node.rejects, shared_memory=net.shared_memory)
         node.build(Ack(episode=0, n_agents=n, obs_dim=spec["obs_dim"], act_dim=spec["act_dim"]))
         marks["built"] = now()
         link.announce()
@@ -318,6 +318,7 @@ def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
         records = []
         for k in range(spec["rounds"]):
             sched = t0 + k * spec["period_s"]
+            node.prefetch_neighbours(k)   # as in a run, at the start of the episode the round ends
             _sleep_until(sched, idle=link.pump)
             start = now()
             link.current_episode = k
@@ -358,9 +359,9 @@ def _time_round_phases(node, exchange_module) -> dict:
     start, check = cls.start, exchange_module.check_params
     put_params, put_verdict = node.link.put_params, node.link.put_verdict
 
-    def counted_put(j, payload):
+    def counted_put(js, payload):
         marks["payload_bytes"] = len(payload)
-        put_params(j, payload)
+        put_params(js, payload)
     node.link.put_params = counted_put
     node.link.put_verdict = timed("verdict_sent", put_verdict)
     cls.start = timed("serve", start)
@@ -437,7 +438,7 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
             write_config(wd / "config.json", {
                 "run": RunConfig(run_id=spec["run_id"], task=task, n_agents=n, episodes=rounds + 1, seed=seed,
                                  out_dir=str(wd / "run")),
-                "net": NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_on" in levers),
+                "net": NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_off" not in levers),
                 "topology": TopologyConfig(graph="random", density=density),
                 "learner": LearnerConfig(hidden=hidden).resolved(task)})
             spawn("topology", ["-m", "topology", "--config", str(wd / "config.json")])

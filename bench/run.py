@@ -110,11 +110,12 @@ class Bench:
                     f"N={n} consensus round over {method}", rounds.run_method, method, n,
                     rounds=a.rounds or (8 if quick else 20), task=a.task, hidden=a.hidden, seed=a.seed,
                     density=a.density, workdir=self.work / "rounds", vectors=vec, sizes=sizes)
-            # both ways on one host: Zenoh shared memory on (the default is whichever is faster, see docs)
-            res["rounds"]["zenoh_shm"] = self.section(
-                f"N={n} consensus round over zenoh with shared memory", rounds.run_method, "zenoh", n,
+            # both ways on one host: "zenoh" is the default (parameters through shared memory); this is TCP alone,
+            # what a round between hosts does
+            res["rounds"]["zenoh_tcp"] = self.section(
+                f"N={n} consensus round over zenoh, shared memory off", rounds.run_method, "zenoh", n,
                 rounds=a.rounds or (8 if quick else 20), task=a.task, hidden=a.hidden, seed=a.seed,
-                density=a.density, workdir=self.work / "rounds", vectors=vec, sizes=sizes, levers="shm_on")
+                density=a.density, workdir=self.work / "rounds", vectors=vec, sizes=sizes, levers="shm_off")
         first_train = inprocess.first_training_episode(inprocess.learner_config(a.task, a.hidden).batch_size)
         train_eps = a.train_episodes or (8 if quick else (30 if n <= 10 else 15))
         res["swarm"] = self.section(f"N={n} distributed run ({first_train} + {train_eps} episodes)", swarm_runs.run,
@@ -135,7 +136,7 @@ class Bench:
             res["baselines"] = {}
             for levers in a.lever_sets:
                 names = levers.split(",")
-                flags = ["--shared-memory", "true"] if "shm_on" in names else []
+                flags = ["--shared-memory", "false"] if "shm_off" in names else []
                 # each lever run right after its own baseline run, so that a change in machine load between
                 # the two is as small as it can be
                 res["baselines"][levers] = self.section(
@@ -147,7 +148,7 @@ class Bench:
                     f"N={n} distributed run with levers {levers}", swarm_runs.run, n, task=a.task,
                     episodes=first_train + a.lever_train_episodes, first_train=first_train,
                     out=self.work / f"swarm_n{n}_{levers.replace(',', '_')}",
-                    seed=a.seed, levers=",".join(x for x in names if x != "shm_on"), log=self.log,
+                    seed=a.seed, levers=",".join(x for x in names if x != "shm_off"), log=self.log,
                     extra=["--density", str(a.density), *flags])
             vec = self.work / f"vectors_n{n}.npz"
             sizes = (self.result["per_n"].get(str(n)) or {}).get("payload")
@@ -274,10 +275,10 @@ def figures(r: dict) -> dict:
                      "split": sw.get("step_split")}
         # 2. round
         z, t, g, tm = (_g(rd, m, "round_wall_s", "median") for m in ("zenoh", "tcp", "gloo", "tcp_mix"))
-        zs = _g(rd, "zenoh_shm", "round_wall_s", "median")
+        zt = _g(rd, "zenoh_tcp", "round_wall_s", "median")
         f["round"] = {"zenoh_s": z, "tcp_s": t, "gloo_s": g, "ratio_vs_tcp": ratio(z, t), "ratio_vs_gloo": ratio(z, g),
-                      "zenoh_shm_s": zs, "shm_ratio_vs_tcp": ratio(zs, t), "shm_ratio_vs_gloo": ratio(zs, g),
-                      "shm_vs_tcp_only": ratio(zs, z),
+                      "zenoh_tcp_only_s": zt, "tcp_only_ratio_vs_tcp": ratio(zt, t),
+                      "tcp_only_ratio_vs_gloo": ratio(zt, g), "shm_vs_tcp_only": ratio(z, zt),
                       "tcp_mix_s": tm, "ratio_vs_tcp_mix": ratio(z, tm),
                       "gloo_vs_tcp": ratio(g, t), "phases_s": _g(rd, "zenoh", "phases_median_s", default={}),
                       "in_run_round_s_training": _g(sw, "agent_round_s", "median"),
@@ -401,13 +402,11 @@ def targets(r: dict) -> list[dict]:
         add("cpu_per_agent_step_us", n, 1e6 * f["step"]["cpu_per_agent_step_s"], TARGETS["cpu_per_agent_step_us"],
             "CPU per agent per step, learning off, /proc (µs; round and ready report included)", unit="µs")
         add("round_vs_tcp", n, f["round"]["ratio_vs_tcp"], TARGETS["round_vs_tcp"],
-            "Zenoh consensus round (default transport) / raw TCP, same graph and bytes")
+            "Zenoh consensus round (default: shared memory on one host) / raw TCP, same graph and bytes")
         add("round_vs_gloo", n, f["round"]["ratio_vs_gloo"], TARGETS["round_vs_gloo"],
-            "Zenoh consensus round (default transport) / gloo point-to-point, same graph and tensors")
-        add("round_tcp_only_vs_tcp", n, f["round"]["ratio_vs_tcp"], TARGETS["round_tcp_only_vs_tcp"],
+            "Zenoh consensus round (default: shared memory on one host) / gloo point-to-point, same tensors")
+        add("round_tcp_only_vs_tcp", n, f["round"]["tcp_only_ratio_vs_tcp"], TARGETS["round_tcp_only_vs_tcp"],
             "Zenoh consensus round, shared memory off (the multi-host case) / raw TCP")
-        add("round_shm_vs_tcp", n, f["round"]["shm_ratio_vs_tcp"], TARGETS["round_vs_tcp"],
-            "Zenoh consensus round, shared memory on / raw TCP (one host)")
         add("replay_vs_lower_bound", n, f["memory"]["replay_ratio"], TARGETS["replay_vs_lower_bound"],
             "EpisodeReplay.nbytes / lower bound (each observation once)")
         add("idle_agent_rss_mb", n, f["memory"]["idle_rss_mb_max"], TARGETS["idle_agent_rss_mb"],
@@ -469,10 +468,10 @@ def table_rows(r: dict) -> list[list[str]]:
              _x(rd["ratio_vs_gloo"])],
             ["2 consensus round, ms", key, _ms(rd["zenoh_s"]), "raw TCP + decode/check/mix", _ms(rd["tcp_mix_s"]),
              _x(rd["ratio_vs_tcp_mix"])],
-            ["2 consensus round, shared memory on, ms", key, _ms(rd["zenoh_shm_s"]), "raw TCP, same bytes",
-             _ms(rd["tcp_s"]), _x(rd["shm_ratio_vs_tcp"])],
-            ["2 consensus round, shared memory on, ms", key, _ms(rd["zenoh_shm_s"]), "gloo p2p, same tensors",
-             _ms(rd["gloo_s"]), _x(rd["shm_ratio_vs_gloo"])],
+            ["2 consensus round, shared memory off, ms", key, _ms(rd["zenoh_tcp_only_s"]), "raw TCP, same bytes",
+             _ms(rd["tcp_s"]), _x(rd["tcp_only_ratio_vs_tcp"])],
+            ["2 consensus round, shared memory off, ms", key, _ms(rd["zenoh_tcp_only_s"]), "gloo p2p, same tensors",
+             _ms(rd["gloo_s"]), _x(rd["tcp_only_ratio_vs_gloo"])],
             ["3 training iteration, ms", key, _ms(it["distributed_s"]), "1 process, N learners in turn",
              _ms(it["single_process_s"]), _x(it["ratio_vs_single_process"])],
             ["3 training iteration, ms", key, _ms(it["distributed_s"]), "compute floor", _ms(it["floor_s"]),
@@ -588,15 +587,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--profile", action=argparse.BooleanOptionalAction, default=True,
                     help="a py-spy profiled run at --profile-n (full runs only)")
     ap.add_argument("--profile-n", type=int, default=10)
-    ap.add_argument("--levers", action=argparse.BooleanOptionalAction, default=True,
-                    help="measure the candidate fixes (bench/probe.py levers) at --levers-n (full runs only)")
+    ap.add_argument("--levers", action=argparse.BooleanOptionalAction, default=False,
+                    help="measure the candidate fixes (bench/probe.py levers) at --levers-n (full runs only; the probe "
+                         "still hooks the transport of before issue 16 and needs porting, so this is off)")
     ap.add_argument("--levers-n", type=int, nargs="+", default=[10])
     ap.add_argument("--lever-sets", nargs="+",
-                    default=["local_topology", "shm_on"],
-                    help="lever sets for distributed runs: bench/probe.py levers, and shm_on (--shared-memory true)")
+                    default=["local_topology", "shm_off"],
+                    help="lever sets for distributed runs: bench/probe.py levers, and shm_off (--shared-memory false)")
     ap.add_argument("--lever-train-episodes", type=int, default=12)
     ap.add_argument("--round-lever-sets", nargs="+",
-                    default=["local_topology", "shm_on"])
+                    default=["local_topology", "shm_off"])
     ap.add_argument("--max-load", type=float, default=None,
                     help="wait until the 1-minute load is at most this (default 1.5 full, off quick; 0: never wait)")
     ap.add_argument("--max-wait", type=float, default=1200.0, help="longest wait for a quiet machine (s)")

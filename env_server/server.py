@@ -170,7 +170,7 @@ class EnvServer:
         if (msg.episode, msg.t) < self.clock:
             raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
         self.actions[slot] = (np.clip(np.round(msg.action), 0, self.n_actions - 1) if self.n_actions
-                              else np.clip(msg.action, -1.0, 1.0))
+                              else np.minimum(np.maximum(msg.action, -1.0), 1.0))   # = np.clip, without its wrappers
 
     def _on_ready(self, agent: int, msg: Ready) -> None:
         """Agents put their ready report again until the episode starts, so repeats are normal: one for an episode
@@ -216,10 +216,14 @@ class EnvServer:
         return start, reports
 
     def barrier(self, episode: int, timeout_s: float) -> dict[int, Ready]:
-        """Wait until every live agent is ready for ``episode`` (a dead one is not waited for)."""
+        """Wait until every live agent that played the last episode to its end is ready for ``episode``. Not waited
+        for: a dead agent, and one that missed a step (paused, cut off, restarted): it rejoins by itself at the
+        episode it finds under way, and waiting for it could only wait out its own step timeout."""
+        expected = set(self.playing) - self.lagging
+
         def all_in() -> bool:
             got = self.ready.get(episode, {})
-            return len(got) >= 1 and self.alive <= set(got)
+            return len(got) >= 1 and (self.alive & expected) <= set(got)
         self.wait_until(all_in, timeout_s)
         for e in [e for e in self.ready if e < episode]:   # reports for episodes already gone
             del self.ready[e]
@@ -237,9 +241,14 @@ class EnvServer:
         expected = [i for i in self.playing
                     if (i in self.alive or episode == self.first_episode) and i not in self.lagging]
         # an agent whose liveliness token goes away while we wait (killed) is not waited for any longer
-        self.wait_until(lambda: all((episode, t, i) in self.actions
-                                    or (i not in self.alive and episode != self.first_episode) for i in expected),
-                        self.net.action_timeout_s)
+        waiting = set(expected)
+
+        def all_in() -> bool:
+            for i in list(waiting):
+                if (episode, t, i) in self.actions or (i not in self.alive and episode != self.first_episode):
+                    waiting.discard(i)
+            return not waiting
+        self.wait_until(all_in, self.net.action_timeout_s)
         self.lagging.update(i for i in expected if (episode, t, i) not in self.actions)
         joint = np.zeros((self.run.n_agents, self.act_dim), np.float32)
         missing = 0
@@ -307,6 +316,7 @@ class EnvServer:
         self.first_episode = 0
         self.clock = (-1, 0)
         self.playing: list[int] = []
+        self.lagging: set[int] = set()
         rid = self.rid
         try:
             self.mailbox = Mailbox(self.session, keys.env_inbox(rid), keys.env_wake(rid))

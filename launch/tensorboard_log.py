@@ -107,16 +107,20 @@ class TensorBoardMirror:
             rows = tail.rows()
             if not rows:
                 continue
+            from tensorboard.compat.proto.summary_pb2 import Summary
             writer = self._writer("swarm" if file_name == "metrics.csv" else file_name.removesuffix(".csv"))
+            events = writer._get_file_writer()
             for row in rows:
                 step = _number(row.get("episode", ""))
                 if step is None:
                     continue
-                for column, text in row.items():
-                    value = _number(text) if column != "episode" else None
-                    if value is not None:
-                        writer.add_scalar(column, value, int(step))
-                        written += 1
+                # one event per row holding every column (add_scalar makes one event per value, ~150 µs each: at
+                # N = 10 that was ~0.1 s of CPU per episode, taken from the swarm on the same two cores)
+                values = [Summary.Value(tag=column, simple_value=value) for column, value in
+                          ((c, _number(t)) for c, t in row.items() if c != "episode") if value is not None]
+                if values:
+                    events.add_summary(Summary(value=values), int(step))
+                    written += len(values)
         self.scalars += written
         return written
 

@@ -19,10 +19,10 @@ class NetConfig:
         "help": "extra endpoints to connect to (e.g. other agents on other hosts, for reconnection)"})
     lease_ms: int = field(default=4000, metadata={"help": "Zenoh link lease; a frozen peer is noticed after ~1 lease"})
     multicast: bool = field(default=False, metadata={"help": "enable multicast scouting"})
-    shared_memory: bool = field(default=False, metadata={
-        "help": "Zenoh shared memory between processes on one host (off by default: the training iteration was no "
-                "faster with it here, and every peer's 16 MiB pool counts in each agent's RSS; never across "
-                "network namespaces)"})
+    shared_memory: bool = field(default=True, metadata={
+        "help": "push parameters through Zenoh shared memory between processes on one host (one copy into a shared "
+                "buffer per round, then a reference per neighbour: the N = 10 round took 0.7x the time of plain "
+                "TCP pushes, docs/performance.md); turn it off for network namespaces, which share /dev/shm"})
     zenoh_config: str = field(default="", metadata={
         "help": "a Zenoh JSON5 config file whose settings win; '{name}' in the path becomes the process's name "
                 "(env_server, topology, agent_3, central), e.g. for per-agent certificates"})

@@ -11,8 +11,10 @@ handed over by a Zenoh callback that appends it to a deque and rings the *doorbe
 process's own wake key, delivered to its own subscriber only (``Locality.SESSION_LOCAL``). At most one ring is
 outstanding, so a burst of events costs one wake-up. These events are rare (a few per episode).
 
-``recv()`` has no timeout, so a ticker thread rings the doorbell once the main thread's deadline has passed
-(checked every ``tick_s``): a wait may end up to ``tick_s`` late, never early, and never hangs.
+``recv()`` has no timeout, so a ticker thread rings the doorbell once the main thread's deadline has passed. The
+ticker sleeps until that deadline or for ``tick_s``, whichever comes first, and the main thread kicks it only when
+it starts a wait that ends before the ticker's next wake-up: a wait of the step loop (seconds) costs the ticker
+nothing, a short one ends on time, and no wait hangs.
 """
 from __future__ import annotations
 
@@ -29,7 +31,7 @@ SAMPLE = "sample"   # the tag of a message that arrived on the inbox key
 
 class Mailbox:
     def __init__(self, session: zenoh.Session, key_expr: str, wake_key: str, *, capacity: int = 4096,
-                 tick_s: float = 0.02):
+                 tick_s: float = 0.1):
         """``wake_key`` must lie inside ``key_expr``. ``capacity``: messages the channel holds before Zenoh blocks
         the sending peer's link (a backlog that large means the main thread has stopped reading)."""
         self._sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
@@ -38,7 +40,10 @@ class Mailbox:
         self._events: deque = deque()
         self._rung = False
         self._deadline = 0.0          # when the main thread's current wait ends (0: not waiting)
-        self._closed = threading.Event()
+        self._next_tick = 0.0         # when the ticker wakes next
+        self._closed = False
+        self._bell_lock = threading.Lock()   # a ring and the undeclare of the bell never overlap
+        self._kick = threading.Event()
         self._tick_s = tick_s
         self.blocked = 0              # times the main thread found nothing and blocked: its wake-ups
         self._ticker = threading.Thread(target=self._tick, name="mailbox-ticker", daemon=True)
@@ -61,16 +66,30 @@ class Mailbox:
                                        lambda: self.post(tag + "_done", key), indirect=False)
 
     def _ring(self) -> None:
-        if not self._rung and not self._closed.is_set():
-            self._rung = True
-            self._bell.put(b"")
+        if self._rung:
+            return
+        with self._bell_lock:
+            if not self._rung and not self._closed:
+                self._rung = True
+                self._bell.put(b"")
 
     def _tick(self) -> None:
-        while not self._closed.wait(self._tick_s):
+        while not self._closed:
+            t = time.monotonic()
             deadline = self._deadline
-            if deadline and time.monotonic() >= deadline:
+            if deadline and t >= deadline:
                 self._deadline = 0.0
                 self._ring()
+                continue
+            wake = min(deadline, t + self._tick_s) if deadline else t + self._tick_s
+            self._next_tick = wake
+            # the main thread sets its deadline, then reads _next_tick; we publish _next_tick, then read the deadline
+            # again: one of the two sees the other, so a short wait never waits for a long tick
+            later = self._deadline
+            if later and later < wake:
+                continue
+            self._kick.wait(max(0.0, wake - t))
+            self._kick.clear()
 
     # --- the main thread -------------------------------------------------------------------------------
     def get(self, timeout_s: float) -> tuple[str, Any] | None:
@@ -84,7 +103,9 @@ class Mailbox:
             if timeout_s <= 0:
                 return None
             self.blocked += 1
-            self._deadline = time.monotonic() + timeout_s
+            self._deadline = deadline = time.monotonic() + timeout_s
+            if deadline < self._next_tick:
+                self._kick.set()
             sample = self._sub.recv()
             self._deadline = 0.0
         if str(sample.key_expr) == self.wake_key:
@@ -93,9 +114,11 @@ class Mailbox:
         return SAMPLE, sample
 
     def close(self) -> None:
-        self._closed.set()
+        with self._bell_lock:   # after this no thread rings again
+            self._closed = True
+            self._bell.undeclare()
+        self._kick.set()
         self._ticker.join(timeout=1.0)
-        self._bell.undeclare()
         self._sub.undeclare()
 
 

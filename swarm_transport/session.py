@@ -34,6 +34,9 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: 
         "scouting/gossip/enabled": True,
         "transport/link/tx/lease": net.lease_ms,
         "transport/shared_memory/enabled": net.shared_memory,
+        # only the parameter pushes go through shared memory, explicitly (agent_node/link.py): no implicit copy of
+        # every message above 3 kB into a 16 MiB pool per session
+        "transport/shared_memory/transport_optimization/enabled": False,
         "connect/retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2},
         # a put or reply that blocks on a frozen peer closes that link after this long (Zenoh's default is 5 s
         # per message), so no sender waits on a paused neighbour much past the round timeout

@@ -29,7 +29,7 @@ def pair():
     port = free_port()
     a = session(f"tcp/127.0.0.1:{port}")
     b = session("tcp/127.0.0.1:0", f"tcp/127.0.0.1:{port}")
-    box = Mailbox(b, "t/b/**", "t/b/wake", tick_s=0.01)
+    box = Mailbox(b, "t/b/**", "t/b/wake")
     try:
         yield a, b, box
     finally:
@@ -47,11 +47,11 @@ def wait_matching(pub, timeout_s=10.0):
 
 def test_a_wait_with_nothing_to_receive_ends_at_its_timeout(pair):
     _, _, box = pair
-    for timeout_s in (0.05, 0.3):
+    for timeout_s in (0.003, 0.05, 0.3, 0.003):   # short ones too: the ticker is kicked, not waited for
         t = time.monotonic()
         assert box.get(timeout_s) is None
         took = time.monotonic() - t
-        assert timeout_s <= took < timeout_s + 0.25, took
+        assert timeout_s <= took < timeout_s + 0.05, (timeout_s, took)
     assert box.get(0) is None   # zero: a look, not a wait
 
 

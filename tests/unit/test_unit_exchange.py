@@ -44,7 +44,7 @@ def exchange(agent, neighbours, weights, self_weight, value, wire, symmetric=Tru
     return ParameterExchange(
         round_k=5, agent=agent, run_id="r", neighbours=neighbours, weights=weights, self_weight=self_weight, own=own,
         shapes=SHAPES, max_norm=1e6, symmetric=symmetric, alive=set(range(3)) if alive is None else alive,
-        rejects=RejectCounter("test"), send_params=lambda j, p: wire.pushes.append((j, p)),
+        rejects=RejectCounter("test"), send_params=lambda js, p: wire.pushes.extend((j, p) for j in js),
         send_verdict=lambda j, k, got: wire.verdicts.append((j, k, got)), dropped_in_transport=lambda j: j in dropped)
 
 
