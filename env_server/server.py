@@ -5,8 +5,8 @@ Per step it sends each agent one message on the agent's own key: the global obse
 that led to it and that agent's own reward and cost (no agent hears another's reward). It gathers the next actions
 from its one mailbox and steps as soon as the last live agent's is in, or at the action timeout (a missing action
 becomes the zero action, counted). Between episodes it holds the barrier: episode e+1 starts when every live agent
-reported ready (or the barrier timeout passed). It never receives or holds parameters; agents' ready reports carry scalar
-statistics and a small parameter sketch, from which it logs the consensus disagreement.
+reported ready (or the barrier timeout passed). It never receives or holds parameters; agents' ready reports carry
+scalar statistics and a small parameter sketch, from which it logs the consensus disagreement.
 """
 from __future__ import annotations
 
@@ -37,8 +37,8 @@ from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session
 from swarm_transport.mailbox import SAMPLE
 
 log = logging.getLogger("env")
-# Per-step messages may be dropped when one agent's link is congested: the step clock must
-# never wait on a frozen agent, and an agent that misses a step says so and skips the rest of that episode.
+# Per-step messages may be dropped when one agent's link is congested: the step clock must never wait on a frozen
+# agent, and an agent that misses a step says so and skips the rest of that episode.
 PER_STEP = DROP
 
 
