@@ -19,6 +19,7 @@ from typing import Any, Callable
 
 import numpy as np
 import zenoh
+from zenoh.shm import GarbageCollect, ShmProvider
 
 from swarm_proto import keys
 from swarm_proto.messages import (Action, Control, Params, ProtocolError, Ready, Reject, RejectCounter, Step, Verdict,
@@ -98,9 +99,7 @@ class AgentLink:
             return payload
         try:
             if self._shm is None:   # room for a few rounds in flight (a slow reader holds its buffer a while)
-                from zenoh.shm import ShmProvider
                 self._shm = ShmProvider.default_backend(max(4 * len(payload), 1 << 20))
-            from zenoh.shm import GarbageCollect
             buf = self._shm.alloc(len(payload), GarbageCollect())
             buf[:] = payload
             return zenoh.ZBytes(buf)

@@ -424,6 +424,7 @@ class AgentNode:
                                   "the same run flags, docs/multi-host.md): " + "; ".join(differ))
             self.build(ack)
             link.obs_shape = (self.run.n_agents, self.shapes["obs_dim"])
+            link.skipped_answers = self.counters["rounds_skipped_answers"]   # a resumed agent's count goes on
             link.announce()
             log_file = CsvLog(self.out / f"{self.name}.csv")
             episode = link.current_episode = ack.episode
