@@ -20,18 +20,31 @@ cost (shared)          c = ||centroid - landmark|| (continuous)
 episode                L = max_cycles = 25 steps, then truncation
 =====================  ===================================================================
 
-Ideal positions: q_k = centroid + 0.7 (cos(phi_0 + 2 pi k / N), sin(phi_0 + 2 pi k / N)),
-k = 0..N-1, where phi_0 = min_i atan2 of p_i - centroid (values in (-pi, pi]) is the polar angle of
-the anchor agent. Choices where the design is silent:
+Where the formulas come from (the authors' ``formation_n10.py`` in ICLR2025anonymous/DPDAC-ER):
+
+* Ideal positions (``Scenario.reward`` with the helper ``get_thetas``): the polar angle of every
+  agent about the centroid is taken with atan2 and moved into [0, 2 pi) by adding 2 pi when it is
+  negative; phi_0 is the smallest of these. The authors' fixed ring of N points at angles 2 pi k / N
+  (radius 0.7) is then rotated by phi_0 and shifted to the centroid, i.e.
+  q_k = centroid + 0.7 (cos(phi_0 + 2 pi k / N), sin(phi_0 + 2 pi k / N)), k = 0..N-1. So the anchor
+  is the first agent met when sweeping counter-clockwise from the positive x-axis (an earlier
+  version took the minimum of atan2 in (-pi, pi], i.e. swept from the negative x-axis).
+* Reward and cost (``Scenario.reward`` and ``Scenario.cost``): the Hungarian sum of agent-to-ideal
+  distances plus the number of ordered pairs closer than twice the agent size; the cost is the
+  distance of the centroid to the landmark. Both are one number shared by all agents.
+* Observation (``Scenario.observation``): own velocity, own position, the 4 nearest agents'
+  offsets, landmark - centroid and its norm.
+
+Choices where the design is silent:
 
 * 3D: the ideal positions lie on a horizontal circle (the xy-plane through the centroid, z offset
-  0), anchored at the agent of smallest azimuth; agents must therefore also agree on height. A
+  0), anchored at the agent of smallest azimuth in [0, 2 pi); agents must therefore also agree on height. A
   circle keeps the 2D task's structure exactly; a sphere would need a second anchor to fix its
   rotation.
 * The landmark is the target of the centroid, not of any agent, hence "landmark - centroid" in the
   observation; it does not move.
 * Fewer than 4 other agents (N < 5): the missing neighbour slots are zeros.
-* An agent exactly at the centroid has polar angle atan2(0, 0) = 0.
+* An agent exactly at the centroid has polar angle atan2(0, 0) = 0 (so it anchors the ring).
 * Rendering is a top view; in 3D an agent's colour lightens with its height above the centroid.
 """
 
@@ -53,11 +66,16 @@ N_NEIGHBOURS = 4
 
 
 def ideal_positions(positions_ND: np.ndarray, radius: float = FORMATION_RADIUS) -> np.ndarray:
-    """Evenly spaced points of the formation circle, anchored at the smallest polar angle, (N, d)."""
+    """Evenly spaced points of the formation circle, anchored at the smallest polar angle in [0, 2 pi), (N, d)."""
     n_agents, dim = positions_ND.shape
     centroid_D = positions_ND.mean(axis=0)
     relative_ND = positions_ND - centroid_D
-    anchor_angle = np.arctan2(relative_ND[:, 1], relative_ND[:, 0]).min()
+    angles_in_minus_pi_to_pi_N = np.arctan2(relative_ND[:, 1], relative_ND[:, 0])
+    # into [0, 2 pi) by adding 2 pi to negative angles, as the authors do, then the smallest
+    angles_in_zero_to_two_pi_N = np.where(
+        angles_in_minus_pi_to_pi_N < 0.0, angles_in_minus_pi_to_pi_N + 2.0 * np.pi, angles_in_minus_pi_to_pi_N
+    )
+    anchor_angle = angles_in_zero_to_two_pi_N.min()
     angles_N = anchor_angle + 2.0 * np.pi * np.arange(n_agents) / n_agents
     offsets_ND = np.zeros((n_agents, dim))
     offsets_ND[:, 0] = radius * np.cos(angles_N)

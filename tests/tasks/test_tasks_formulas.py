@@ -141,15 +141,19 @@ def test_formation_pair_matched_distances_and_collisions():
 
 
 def test_formation_anchor_is_smallest_polar_angle_and_matching_is_optimal():
-    positions = np.array([[0.0, 1.0], [0.0, -2.0], [0.0, 1.0]])  # centroid 0; angles pi/2, -pi/2, pi/2
+    # centroid 0; angles pi/2, 3pi/2 (atan2's -pi/2 mapped into [0, 2pi)), pi/2: anchor pi/2
+    positions = np.array([[0.0, 1.0], [0.0, -2.0], [0.0, 1.0]])
     targets = ideal_positions(positions)
-    angles = -np.pi / 2 + 2 * np.pi * np.arange(3) / 3
-    np.testing.assert_allclose(targets, 0.7 * np.stack([np.cos(angles), np.sin(angles)], 1), atol=1e-12)
-    # matching: agent 1 -> target 0 (distance 1.3); agents 0, 2 -> targets 1, 2 (same distance each);
+    s = math.sqrt(3) / 2
+    # ideal points at 90, 210 and 330 degrees on the 0.7 circle
+    np.testing.assert_allclose(targets, [[0, 0.7], [-0.7 * s, -0.35], [0.7 * s, -0.35]], atol=1e-12)
+    # matching: one of the coinciding agents 0, 2 -> target 0 (distance 0.3), the other -> a side
+    # target (sqrt(0.7^2 s^2 + 1.35^2)), agent 1 -> the other side target (sqrt(0.7^2 s^2 + 1.65^2));
+    # sending agent 1 to target 0 instead would cost 2.7 + 2 * 1.48 > 3.54.
     # agents 0 and 2 coincide: 2 ordered colliding pairs
-    side = np.linalg.norm(np.array([0.0, 1.0]) - targets[1])
+    upper_side, lower_side = math.hypot(0.7 * s, 1.35), math.hypot(0.7 * s, 1.65)  # 1.4799, 1.7578
     reward, _ = formation_reward_and_cost(positions, np.zeros(2))
-    assert reward == pytest.approx(-(1.3 + 2 * side) - 2)
+    assert reward == pytest.approx(-(0.3 + upper_side + lower_side) - 2)  # = -5.5377...
 
 
 def test_formation_3d_ideal_circle_is_horizontal_through_the_centroid():
@@ -199,3 +203,20 @@ def test_aggregation_start_ring():
     radii = np.linalg.norm(env.world.positions, axis=1)
     assert np.all((radii >= 1.4) & (radii <= 1.6))
     assert np.all(env.world.velocities == 0)
+
+
+def test_formation_anchor_angle_is_the_smallest_in_zero_to_two_pi():
+    # Centroid (0, 0). Polar angles: A = (0.7, 0) at 0, B = (0, 0.7) at pi/2, C = (-0.7, -0.7) at
+    # -3pi/4 by atan2, which is 5pi/4 once mapped into [0, 2pi). The anchor is therefore A's 0 (not
+    # C's -3pi/4), and the ideal points sit at 0, 120 and 240 degrees on the 0.7 circle:
+    #   q0 = (0.7, 0), q1 = 0.7 (-1/2, sqrt(3)/2), q2 = 0.7 (-1/2, -sqrt(3)/2).
+    positions = np.array([[0.7, 0.0], [0.0, 0.7], [-0.7, -0.7]])
+    s = math.sqrt(3) / 2
+    np.testing.assert_allclose(ideal_positions(positions), [[0.7, 0], [-0.35, 0.7 * s], [-0.35, -0.7 * s]], atol=1e-12)
+    # Matching A -> q0 (0), B -> q1, C -> q2. B and q1 are both on the 0.7 circle, 30 degrees apart:
+    # chord 2 * 0.7 * sin(15 deg). C - q2 = (-0.35, 0.7 s - 0.7), whose squared norm
+    # 0.1225 + 0.49 (1 - s)^2 = 0.49 (2 - sqrt(3)) is the same chord squared. No pair is closer than 0.1.
+    chord = 1.4 * math.sin(math.radians(15))  # = 0.362347...
+    reward, cost = formation_reward_and_cost(positions, np.array([0.0, 0.0]))
+    assert reward == pytest.approx(-2 * chord)  # = -0.724693...
+    assert cost == pytest.approx(0.0)
