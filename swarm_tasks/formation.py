@@ -35,12 +35,20 @@ Where the formulas come from (the authors' ``formation_n10.py`` in ICLR2025anony
 * Observation (``Scenario.observation``): own velocity, own position, the 4 nearest agents'
   offsets, landmark - centroid and its norm.
 
+A deliberate difference: the observation at reset. The authors keep the centroid in a variable that
+is zero after ``reset_world`` and is only filled in by the first reward computation, so their
+step-0 observation measures the landmark from the origin, not from the centroid; from the first
+step on (their env computes the reward before the observations) it is the true centroid. Here the
+observation always uses the current centroid, step 0 included: the origin at step 0 is an artefact
+of their caching, not part of the task, and it would make the observation depend on more than the
+state.
+
 Choices where the design is silent:
 
 * 3D: the ideal positions lie on a horizontal circle (the xy-plane through the centroid, z offset
-  0), anchored at the agent of smallest azimuth in [0, 2 pi); agents must therefore also agree on height. A
-  circle keeps the 2D task's structure exactly; a sphere would need a second anchor to fix its
-  rotation.
+  0), anchored at the agent of smallest azimuth in [0, 2 pi); agents must therefore also agree on
+  height. A circle keeps the 2D task's structure exactly; a sphere would need a second anchor to fix
+  its rotation.
 * The landmark is the target of the centroid, not of any agent, hence "landmark - centroid" in the
   observation; it does not move.
 * Fewer than 4 other agents (N < 5): the missing neighbour slots are zeros.
