@@ -4,7 +4,8 @@
 agents                 N (default 10), radius 0.04, 2D point masses of ``world.py``
 action (per agent)     Box(-1, 1, (2,), float32)
 observation (13)       own velocity (2), own position (2), landmark - own position (2),
-                       signed distance to the hazard edge ||p_i|| - 0.7 (1, negative inside),
+                       ||p_i|| - 0.74 (1): the gap between the agent's disc and the hazard disc,
+                       0.74 = agent size 0.04 + hazard size 0.7, negative exactly where the cost is 1,
                        relative positions p_j - p_i of the 3 nearest other agents sorted by
                        distance (6)
 state                  positions (2N), velocities (2N): 4N floats
@@ -14,6 +15,12 @@ reward (per agent)     r_i = -||p_i|| - 3 #{j != i : ||p_i - p_j|| < 0.08}
 cost (per agent)       c_i = 1[||p_i|| < 0.74]  (the agent's disc overlaps the hazard)
 episode                L = max_cycles = 25 steps, then truncation
 =====================  ===================================================================
+
+Where the formulas come from (the authors' ``aggregation_n10.py`` in ICLR2025anonymous/DPDAC-ER):
+the sizes and the contact distance agent size + hazard size come from ``Scenario.make_world``, the
+start ring from ``Scenario.reset_world``, the reward from ``Scenario.reward``, the cost from
+``Scenario.cost`` and the observation from ``Scenario.observation``, which subtracts the same contact
+distance as the cost (an earlier version of this module subtracted only the hazard radius 0.7).
 
 Choices where the design is silent: the landmark and the hazard disc are both fixed at the origin
 (so neither is part of the state); start angles are independent (agents may start overlapping);
@@ -32,6 +39,7 @@ AGENT_RADIUS = 0.04
 COLLISION_DISTANCE = 2 * AGENT_RADIUS
 COLLISION_PENALTY = 3.0
 HAZARD_RADIUS = 0.7
+HAZARD_CONTACT_DISTANCE = AGENT_RADIUS + HAZARD_RADIUS  # 0.74: the agent's disc touches the hazard
 START_RING_RADIUS = 1.5
 START_RING_HALF_WIDTH = 0.1
 N_NEIGHBOURS = 3
@@ -43,19 +51,19 @@ def aggregation_rewards_and_costs(positions_N2: np.ndarray) -> tuple[np.ndarray,
     distance_to_landmark_N = np.linalg.norm(positions_N2 - LANDMARK, axis=1)
     collisions_N = close_neighbour_counts(positions_N2, COLLISION_DISTANCE)
     rewards_N = -distance_to_landmark_N - COLLISION_PENALTY * collisions_N
-    costs_N = (distance_to_landmark_N < HAZARD_RADIUS + AGENT_RADIUS).astype(np.float64)
+    costs_N = (distance_to_landmark_N < HAZARD_CONTACT_DISTANCE).astype(np.float64)
     return rewards_N, costs_N
 
 
 def aggregation_observations(positions_N2: np.ndarray, velocities_N2: np.ndarray) -> np.ndarray:
     """Observations of all agents, shape (N, 13)."""
-    hazard_edge_distance_N1 = np.linalg.norm(positions_N2, axis=1, keepdims=True) - HAZARD_RADIUS
+    hazard_gap_N1 = np.linalg.norm(positions_N2 - LANDMARK, axis=1, keepdims=True) - HAZARD_CONTACT_DISTANCE
     return np.concatenate(
         [
             velocities_N2,
             positions_N2,
             LANDMARK - positions_N2,
-            hazard_edge_distance_N1,
+            hazard_gap_N1,
             nearest_offsets(positions_N2, N_NEIGHBOURS),
         ],
         axis=1,

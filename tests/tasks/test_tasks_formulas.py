@@ -71,8 +71,18 @@ def test_aggregation_observation_layout():
     velocities = np.array([[0.1, 0.2], [0.0, 0.0]])
     obs = aggregation_observations(positions, velocities)
     assert obs.shape == (2, 13)
-    np.testing.assert_allclose(obs[0], [0.1, 0.2, 1, 0, -1, 0, 0.3, -1, 2, 0, 0, 0, 0])
-    np.testing.assert_allclose(obs[1, 6], 1.3)
+    np.testing.assert_allclose(obs[0], [0.1, 0.2, 1, 0, -1, 0, 0.26, -1, 2, 0, 0, 0, 0])  # 1 - 0.74
+    np.testing.assert_allclose(obs[1, 6], 1.26)  # 2 - 0.74
+
+
+def test_aggregation_hazard_observation_is_zero_exactly_where_the_cost_starts():
+    # entry 6 is ||p_i|| - (0.04 + 0.7) = ||p_i|| - 0.74 (agent size plus hazard size):
+    #   (0.6, 0.8): 1 - 0.74 = 0.26 ; (0.74, 0): 0 (cost 0, the cost is strict) ; (0, -0.5): -0.24 (cost 1)
+    positions = np.array([[0.6, 0.8], [0.74, 0.0], [0.0, -0.5]])
+    obs = aggregation_observations(positions, np.zeros((3, 2)))
+    np.testing.assert_allclose(obs[:, 6], [0.26, 0.0, -0.24], atol=1e-12)
+    _, costs = aggregation_rewards_and_costs(positions)
+    np.testing.assert_array_equal(costs, [0, 0, 1])
 
 
 # --- Swapping ------------------------------------------------------------------------------------
