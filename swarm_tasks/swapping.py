@@ -7,18 +7,26 @@ observation (18)       goal - own position (2), ||goal - own position|| (1), own
                        own position (2), relative positions p_j - p_i of the 5 nearest other
                        agents sorted by distance (10), own speed ||v_i|| (1)
 state                  positions (2N), velocities (2N), goals (2N): 6N floats
-start                  N evenly spaced slots at polar angles theta_k = theta_0 + s 2 pi k / N,
-                       theta_0 ~ U[0, 2 pi), direction s = +-1 with probability 1/2; agent i
-                       starts at radius ~ U[0.75, 0.85] on slot i with v_i = 0; its goal is the
-                       point of slot (i + floor(N/2)) mod N at radius 0.8 plus U[-0.05, 0.05]^2
+start                  agent i starts at r (cos theta_i, sin theta_i) with v_i = 0, where
+                       theta_i = theta_0 + s 2 pi i / N; ONE radius r ~ 0.8 + U[-0.05, 0.05] and
+                       one theta_0 ~ U[-pi, pi) for all agents, direction s = +1 if u <= 0.5 else
+                       -1 with u ~ U[0, 1); the goal of agent i is the start of agent
+                       (i - floor(N/2)) mod N plus its own offset ~ U[-0.05, 0.05]^2
 reward (per agent)     r_i = -||p_i - g_i|| - #{j != i : ||p_i - p_j|| < 0.12}
 cost (per agent)       c_i = 1[||v_i|| > 1.1]
 episode                L = max_cycles = 25 steps, then truncation
 =====================  ===================================================================
 
-Choices where the design is silent: the start noise (+-0.05) is radial, the goal noise is a
-uniform box around the slot point; for odd N the goal slot is i + floor(N/2), which is why the
-random direction matters there; fewer than 5 other agents (N < 6): the missing neighbour slots
+Where the formulas come from (the authors' ``swapping_n10.py`` in ICLR2025anonymous/DPDAC-ER):
+the start and the goals from ``Scenario.reset_world``, which places agent i and then gives
+landmark (i + N/2) mod N, rounded down, agent i's start plus the offset, while agent j's goal is
+landmark j; hence goal j = start of (j - floor(N/2)) mod N (the agent opposite j for even N; for
+odd N the one floor(N/2) slots behind j). The reward is ``Scenario.reward``, the cost
+``Scenario.cost`` (speed above 1.1) and the observation ``Scenario.observation``. An earlier version
+of this module drew a radius per agent, put the goals on the 0.8 circle and, for odd N, took the
+goal from the agent floor(N/2) slots ahead instead of behind.
+
+Choices where the design is silent: fewer than 5 other agents (N < 6): the missing neighbour slots
 are zeros. Goals are part of the state and are permuted with their agents.
 """
 
@@ -85,14 +93,16 @@ class SwappingEnv(ParticleTaskEnv):
 
     def _reset_state(self, rng: np.random.Generator) -> None:
         n = self.n_agents
-        direction = rng.choice([-1.0, 1.0])
-        slot_angles_N = rng.uniform(0.0, 2.0 * np.pi) + direction * 2.0 * np.pi * np.arange(n) / n
-        unit_N2 = np.stack([np.cos(slot_angles_N), np.sin(slot_angles_N)], axis=1)
-        radii_N = rng.uniform(CIRCLE_RADIUS - START_NOISE, CIRCLE_RADIUS + START_NOISE, n)
-        self.world.positions = radii_N[:, None] * unit_N2
+        # in the authors' order: one radius, one rotation, one direction for the whole team
+        radius = CIRCLE_RADIUS + rng.uniform(-START_NOISE, START_NOISE)
+        first_angle = rng.uniform(-np.pi, np.pi)
+        direction = 1.0 if rng.uniform(0.0, 1.0) <= 0.5 else -1.0
+        angles_N = first_angle + direction * 2.0 * np.pi * np.arange(n) / n
+        self.world.positions = radius * np.stack([np.cos(angles_N), np.sin(angles_N)], axis=1)
         self.world.velocities = np.zeros((n, 2))
-        goal_slots_N = (np.arange(n) + n // 2) % n
-        self.goals = CIRCLE_RADIUS * unit_N2[goal_slots_N] + rng.uniform(-GOAL_NOISE, GOAL_NOISE, (n, 2))
+        # goal of agent i: the start of agent (i - floor(N/2)) mod N, plus a uniform offset each
+        source_agents_N = (np.arange(n) - n // 2) % n
+        self.goals = self.world.positions[source_agents_N] + rng.uniform(-GOAL_NOISE, GOAL_NOISE, (n, 2))
 
     def _observations(self) -> np.ndarray:
         return swapping_observations(self.world.positions, self.world.velocities, self.goals)

@@ -126,11 +126,37 @@ def test_swapping_observation_layout():
 def test_swapping_start_is_two_antipodal_slots_for_two_agents():
     env = make_env("swapping", 2)
     env.reset(seed=5)
-    radii = np.linalg.norm(env.world.positions, axis=1)
-    assert np.all((radii >= 0.75) & (radii <= 0.85))
-    # goal of agent 0 is agent 1's slot (at radius 0.8) up to +-0.05 per coordinate
-    slot_1 = 0.8 * env.world.positions[1] / radii[1]
-    assert np.all(np.abs(env.goals[0] - slot_1) <= 0.05)
+    radius = np.linalg.norm(env.world.positions[0])
+    assert 0.75 <= radius <= 0.85
+    np.testing.assert_allclose(env.world.positions[1], -env.world.positions[0], atol=1e-12)
+    # goal of agent 0 is agent 1's start up to +-0.05 per coordinate, and the other way round
+    assert np.all(np.abs(env.goals[0] - env.world.positions[1]) <= 0.05)
+    assert np.all(np.abs(env.goals[1] - env.world.positions[0]) <= 0.05)
+
+
+def test_swapping_start_one_radius_and_goals_at_the_opposite_start():
+    radii, directions, max_goal_offset = [], [], 0.0
+    env = make_env("swapping", 3)
+    for seed in range(200):
+        env.reset(seed=seed)
+        p = env.world.positions
+        # one radius r for all three, so they form an equilateral triangle of side r sqrt(3)
+        r = np.linalg.norm(p[0])
+        np.testing.assert_allclose(np.linalg.norm(p, axis=1), [r, r, r], rtol=1e-12)
+        sides = np.linalg.norm(p - np.roll(p, 1, axis=0), axis=1)
+        np.testing.assert_allclose(sides, [r * math.sqrt(3)] * 3, rtol=1e-12)
+        radii.append(r)
+        # slot order: agent 1 is 120 degrees from agent 0, counter-clockwise (+1) or clockwise (-1)
+        directions.append(np.sign(p[0, 0] * p[1, 1] - p[0, 1] * p[1, 0]))
+        # the goal of agent i is the start of agent (i - floor(3/2)) mod 3 = i - 1 mod 3, plus a
+        # uniform offset in [-0.05, 0.05]^2: goal 0 ~ start 2, goal 1 ~ start 0, goal 2 ~ start 1
+        offsets = env.goals - p[[2, 0, 1]]
+        assert np.all(np.abs(offsets) <= 0.05)
+        max_goal_offset = max(max_goal_offset, np.abs(offsets).max())
+    # r ~ 0.8 + U[-0.05, 0.05]: 200 draws reach within 0.01 of both ends; both directions occur
+    assert 0.75 <= min(radii) < 0.76 and 0.84 < max(radii) <= 0.85
+    assert set(directions) == {-1.0, 1.0}
+    assert max_goal_offset > 0.045
 
 
 # --- Formation -----------------------------------------------------------------------------------
