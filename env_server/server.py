@@ -30,8 +30,8 @@ from zenoh import SampleKind
 from agent_node.consensus import disagreement
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, shared_settings
-from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, Step, check_shape,
-                                  decode, encode, packed_array)
+from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, check_shape,
+                                  decode, encode, step_frames)
 from swarm_proto.net import Deadline, NetConfig
 from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session
 from swarm_transport.mailbox import SAMPLE
@@ -268,12 +268,10 @@ class EnvServer:
 
     def publish(self, episode: int, t: int, obs: np.ndarray, joint: np.ndarray | None, rewards, costs, done: bool,
                 terminated: bool) -> None:
-        """One Step per agent, on its own key, with its own reward and cost (the arrays are packed once for all)."""
-        obs_x = packed_array(obs)
-        joint_x = None if joint is None else packed_array(joint)
-        for i, pub in enumerate(self.step_pubs):
-            pub.put(encode(Step(episode=episode, t=t, obs=obs_x, joint_action=joint_x, reward=rewards[i],
-                                cost=costs[i], done=done, terminated=terminated), self.rid, "env"))
+        """One Step per agent, on its own key, with its own reward and cost (one frame laid out for all N)."""
+        frames = step_frames(episode, t, obs, joint, rewards, costs, done, terminated, self.rid)
+        for pub, frame in zip(self.step_pubs, frames):
+            pub.put(frame)
 
     def play_episode(self, episode: int) -> dict:
         obs, _ = self.env.reset(seed=int(np.random.SeedSequence([self.run.seed, episode]).generate_state(1)[0]))

@@ -130,11 +130,11 @@ def test_disallowed_dtype_cannot_be_encoded():
 
 def test_arrays_travel_as_raw_bytes_in_extension_type_one():
     vec = np.linspace(-1, 1, 10_000, dtype=np.float32)
-    payload = encode(Params(round=1, tensors={"actor": vec}), RUN, 0)
+    payload = encode(Ready(episode=1, stats={}, digest=vec), RUN, 0)
     # raw: 10000 * 4 = 40000 bytes; as a msgpack float list it would be 10000 * 5 = 50000 bytes
     assert 40_000 < len(payload) < 40_000 + 200
     raw = msgpack.unpackb(payload, raw=False)
-    ext = raw["body"]["tensors"]["actor"]
+    ext = raw["body"]["digest"]
     assert isinstance(ext, msgpack.ExtType) and ext.code == 1
     dtype, shape, data = msgpack.unpackb(ext.data, raw=False)
     assert (dtype, shape, data) == ("<f4", [10_000], vec.tobytes())
@@ -291,6 +291,93 @@ def test_array_in_envelope_header_is_a_protocol_error(field):
 
 
 # --- receiver-side checks ------------------------------------------------------------------------------------
+# --- frames: the fixed layout of Step and Action ---------------------------------------------------------
+
+def _step(**kw):
+    base = dict(episode=3, t=7, obs=np.arange(6, dtype=np.float32).reshape(3, 2),
+                joint_action=np.full((3, 2), 0.5, np.float32), reward=-1.25, cost=0.5, done=True, terminated=False)
+    return Step(**{**base, **kw})
+
+
+def test_step_and_action_travel_as_frames_of_the_documented_layout():
+    run = "r1"
+    step = encode(_step(), run, "env")
+    # header 3 + 1 + 1 + 1, run id 2, fixed fields 4 + 8 + 8 + 1 + 8 + 8 + 2 + 2 + 2 = 43, obs 3*2*4 = 24, joint 24
+    assert len(step) == 6 + 2 + 43 + 24 + 24
+    assert step[:8] == b"DPF" + bytes([ord("S"), SCHEMA_VERSION, 2]) + b"r1"
+    src, episode, t, flags, reward, cost, n, d, a = m._STEP_FIXED.unpack_from(step, 8)
+    assert (src, episode, t, flags, reward, cost, n, d, a) == (-1, 3, 7, 1 | 4, -1.25, 0.5, 3, 2, 2)
+    assert step[51:75] == np.arange(6, dtype="<f4").tobytes()
+    action = encode(Action(episode=2**40, t=24, action=np.array([0.5, -1.0], np.float32)), run, 4)
+    assert len(action) == 6 + 2 + 22 + 8
+    assert action[:8] == b"DPFA" + bytes([SCHEMA_VERSION, 2]) + b"r1"
+    assert m._ACTION_FIXED.unpack_from(action, 8) == (4, 2**40, 24, 2)
+    assert action[30:] == np.array([0.5, -1.0], "<f4").tobytes()
+
+
+def test_a_step_without_joint_action_and_the_topology_sender_round_trip_as_frames():
+    msg = _step(joint_action=None, done=False, terminated=False, reward=3)
+    payload = encode(msg, RUN, "topology")
+    assert payload[:3] == m.FRAME_MAGIC
+    out, sender = decode_any_sender(payload, Step, RUN)
+    assert sender == "topology" and out.joint_action is None and out.reward == 3.0 and type(out.reward) is float
+    assert out.obs.tobytes() == msg.obs.tobytes() and (out.done, out.terminated) == (False, False)
+
+
+def test_what_a_frame_cannot_hold_travels_as_an_envelope():
+    # another dtype, a sender that is not an index or a role, an episode beyond int64: the envelope, not a frame
+    for msg, src in [(Action(0, 0, np.zeros(2, np.float64)), 1), (Action(0, 0, np.zeros(2, np.float32)), True),
+                     (Action(2**64 - 1, 0, np.zeros(2, np.float32)), 1), (_step(obs=np.zeros(3, np.float32)), "env")]:
+        payload = encode(msg, RUN, src)
+        assert payload[:3] != m.FRAME_MAGIC and msgpack.unpackb(payload, raw=False, ext_hook=m._ext_hook)["body"]
+
+
+def test_an_envelope_of_a_step_is_still_decoded():
+    msg = _step()
+    body = {name: getattr(msg, name) for name in Step.FIELDS}
+    _assert_same(decode(_pack(_envelope("step", body)), Step, RUN, "env"), msg)
+
+
+def test_step_frames_differ_only_in_each_agents_reward_and_cost():
+    obs, joint = np.ones((3, 2), np.float32), np.zeros((3, 2), np.float32)
+    frames = m.step_frames(5, 1, obs, joint, [1.0, 2.0, -3.5], [0.0, 1.0, 0.25], False, False, RUN)
+    assert len(frames) == 3
+    for i, (r, c) in enumerate([(1.0, 0.0), (2.0, 1.0), (-3.5, 0.25)]):
+        assert frames[i] == encode(Step(5, 1, obs, joint, r, c, False, False), RUN, "env")
+        out = decode(frames[i], Step, RUN, "env")
+        assert (out.reward, out.cost) == (r, c)
+
+
+def _frame_with(payload: bytes, at: int, value: bytes) -> bytes:
+    return payload[:at] + value + payload[at + len(value):]
+
+
+def test_every_frame_check_rejects_with_its_reason():
+    step, action = encode(_step(), RUN, "env"), encode(Action(1, 2, np.zeros(2, np.float32)), RUN, 2)
+    head = 6 + len(RUN)                                      # where the fixed fields begin
+    assert _reason(step[:5], Step) == Reject.DECODE          # shorter than the header
+    assert _reason(_frame_with(step, 4, bytes([SCHEMA_VERSION + 1])), Step) == Reject.SCHEMA_VERSION
+    assert _reason(_frame_with(step, 3, b"Z"), Step) == Reject.MSG_TYPE              # unknown kind
+    assert _reason(step, Action, 0) == Reject.MSG_TYPE                             # a Step on an action key
+    assert _reason(action, Step) == Reject.MSG_TYPE
+    assert _reason(encode(_step(), "run-2", "env"), Step) == Reject.RUN_ID
+    assert _reason(_frame_with(step, 6, b"\xff"), Step) == Reject.RUN_ID              # not UTF-8
+    assert _reason(step[:head + 10], Step) == Reject.FIELD                         # shorter than its fields
+    assert _reason(_frame_with(step, head + 20, b"\x08"), Step) == Reject.FIELD       # an unknown flag
+    assert _reason(_frame_with(step, head + 21, np.array([np.nan]).tobytes()), Step) == Reject.NON_FINITE
+    assert _reason(_frame_with(step, head + 29, np.array([np.inf]).tobytes()), Step) == Reject.NON_FINITE
+    assert _reason(step[:-4], Step) == Reject.SHAPE                                # arrays one float short
+    assert _reason(step + b"\0" * 4, Step) == Reject.SHAPE                         # one float too many
+    assert _reason(_frame_with(step, head + 39, b"\x03\x00"), Step) == Reject.SHAPE  # D = 3 for 2 columns
+    assert _reason(_frame_with(step, len(step) - 4, np.array([np.nan], "<f4").tobytes()), Step) == Reject.NON_FINITE
+    assert _reason(_frame_with(step, head, np.array([-3], "<i4").tobytes()), Step) == Reject.SENDER  # no such role
+    assert _reason(step, Step, src="topology") == Reject.SENDER
+    assert _reason(action, Action, src=1) == Reject.SENDER
+    assert _reason(action[:-1], Action, src=2) == Reject.SHAPE
+    assert _reason(_frame_with(action, len(action) - 4, np.array([np.inf], "<f4").tobytes()), Action, 2) \
+        == Reject.NON_FINITE
+
+
 def test_check_shape():
     check_shape(np.zeros((3, 2), np.float32), (3, 2))
     with pytest.raises(ProtocolError) as info:
@@ -415,3 +502,58 @@ def test_fuzz_mutated_valid_payloads(name, data):
     else:
         payload[pos] = data.draw(st.integers(0, 255))
     _decode_all(bytes(payload))
+
+
+def test_params_travel_as_a_frame_with_a_directory_and_aligned_raw_float32():
+    actor, lam = np.linspace(-1, 1, 5, dtype=np.float32), np.array([1.5], np.float32)
+    payload = encode(Params(round=9, tensors={"actor": actor, "lambda": lam}), "r1", 3)
+    # header 6 + run id 2, src/round/groups 4 + 8 + 1, directory (1 + 5 + 4) + (1 + 6 + 4) = 21: 42 bytes, padded to
+    # 44; then 5 + 1 float32
+    assert payload[:8] == b"DPFP" + bytes([SCHEMA_VERSION, 2]) + b"r1"
+    assert m._PARAMS_FIXED.unpack_from(payload, 8) == (3, 9, 2)
+    assert payload[21:31] == b"\x05actor" + (5).to_bytes(4, "little")
+    assert payload[31:42] == b"\x06lambda" + (1).to_bytes(4, "little")
+    assert payload[42:44] == b"\0\0" and len(payload) == 44 + 24
+    assert payload[44:] == actor.tobytes() + lam.tobytes()
+    out = decode(payload, Params, "r1", 3)
+    assert out.round == 9 and list(out.tensors) == ["actor", "lambda"]
+    assert out.tensors["actor"].tobytes() == actor.tobytes() and out.tensors["lambda"].tobytes() == lam.tobytes()
+    # another dtype, or an array of more than one axis: the envelope
+    for tensors in ({"actor": actor.astype(np.float64)}, {"actor": actor.reshape(5, 1)}, {"": actor}):
+        assert encode(Params(round=9, tensors=tensors), RUN, 3)[:3] != m.FRAME_MAGIC
+
+
+def test_every_params_frame_check_rejects_with_its_reason():
+    good = encode(Params(round=2, tensors={"a": np.ones(3, np.float32), "b": np.ones(1, np.float32)}), RUN, 1)
+    head = 6 + len(RUN)
+    directory = head + 13           # after src, round and the group count
+    assert decode(good, Params, RUN, 1).tensors["a"].tolist() == [1.0, 1.0, 1.0]
+    assert _reason(good[:directory + 3], Params, 1) == Reject.FIELD                       # ends inside the directory
+    assert _reason(_frame_with(good, head + 12, b"\x09"), Params, 1) == Reject.FIELD      # 9 groups listed, 2 there
+    assert _reason(_frame_with(good, directory + 1, b"\xff"), Params, 1) == Reject.FIELD  # a name not UTF-8
+    assert _reason(_frame_with(good, directory + 7, b"a"), Params, 1) == Reject.FIELD     # "a" twice
+    assert _reason(good[:-4], Params, 1) == Reject.SHAPE                                  # one float short
+    assert _reason(_frame_with(good, directory + 2, (4).to_bytes(4, "little")), Params, 1) == Reject.SHAPE
+    assert _reason(_frame_with(good, len(good) - 8, np.array([np.nan], "<f4").tobytes()), Params, 1) \
+        == Reject.NON_FINITE
+    assert _reason(good, Params, 2) == Reject.SENDER
+    assert _reason(good, Step) == Reject.MSG_TYPE
+
+
+def test_check_finite_finds_nan_and_inf_in_large_arrays_and_passes_huge_finite_values():
+    big = np.ones(10_000, np.float32)
+    m.check_finite(big)
+    big[1234] = 3e38            # finite, though its square overflows float32
+    m.check_finite(big)
+    for bad in (np.nan, np.inf, -np.inf):
+        arr = big.copy()
+        arr[9999] = bad
+        with pytest.raises(ProtocolError) as info:
+            m.check_finite(arr)
+        assert info.value.reason == Reject.NON_FINITE
+
+
+@FUZZ
+@given(st.sampled_from([b"S", b"A", b"X"]), st.binary(max_size=120))
+def test_fuzz_frames_with_arbitrary_tails(kind, tail):
+    _decode_all(m.FRAME_MAGIC + kind + bytes([SCHEMA_VERSION]) + tail)
