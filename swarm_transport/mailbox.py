@@ -46,6 +46,7 @@ class Mailbox:
         self._kick = threading.Event()
         self._tick_s = tick_s
         self.blocked = 0              # times the main thread found nothing and blocked: its wake-ups
+        self.idle_wakeups = 0         # of which ended by the deadline, with no message or event
         self._ticker = threading.Thread(target=self._tick, name="mailbox-ticker", daemon=True)
         self._ticker.start()
 
@@ -110,7 +111,10 @@ class Mailbox:
             self._deadline = 0.0
         if str(sample.key_expr) == self.wake_key:
             self._rung = False        # before reading the events: a post after this rings again
-            return self._events.popleft() if self._events else None
+            if self._events:
+                return self._events.popleft()
+            self.idle_wakeups += 1    # the ticker's ring at the deadline: woken by no message
+            return None
         return SAMPLE, sample
 
     def close(self) -> None:

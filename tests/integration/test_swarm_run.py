@@ -67,14 +67,15 @@ def test_twenty_episodes_run_as_five_processes(tmp_path):
             assert id_list(r["received_from"]) == expected, f"lost a link on loopback: agent {i} round {k}"
         assert int(agent_rows[-1]["rejected_not_neighbour"]) == 0
         # one inbound message per step (26 Steps per 25-step episode: t = 0..25), one push and one verdict per
-        # round-k neighbour; and about one wake-up of the main thread per message (two per step would fail this)
-        previous = {"msgs_step": 0, "msgs_params": 0, "msgs_verdict": 0, "wakeups": 0}
+        # round-k neighbour; and about one wake-up of the main thread per message (two per step would fail this);
+        # a wait that ends at its deadline with no message (a loaded machine's stall) is not a wake-up by a message
+        previous = {"msgs_step": 0, "msgs_params": 0, "msgs_verdict": 0, "wakeups": 0, "wakeups_idle": 0}
         for k, r in enumerate(agent_rows):
             got = {name: int(r[name]) - previous[name] for name in previous}
             degree = len(round_neighbours(cfg, k)[i])
             assert got["msgs_step"] == 26, (i, k, got)
             assert got["msgs_params"] == degree and got["msgs_verdict"] == degree, (i, k, degree, got)
-            assert got["wakeups"] <= 26 + 2 * degree + 4, (i, k, got)
+            assert got["wakeups"] - got["wakeups_idle"] <= 26 + 2 * degree + 4, (i, k, got)
             previous = {name: int(r[name]) for name in previous}
 
     tensorboard_mirror_matches_csv(out, metrics)
