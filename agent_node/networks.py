@@ -63,23 +63,32 @@ class NumpyPolicy:
         stamp = tuple((p.data_ptr(), p._version) for p in self._params)
         if stamp == self._stamp:
             return
-        linears = [m for m in self.actor.body if isinstance(m, nn.Linear)] + [self.actor.mean, self.actor.log_std]
+        linears = [m for m in self.actor.body if isinstance(m, nn.Linear)]
         self._layers = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
+        # both heads in one matrix: one product gives [mean, log std]
+        heads = (self.actor.mean, self.actor.log_std)
+        self._head = (np.concatenate([m.weight.detach().numpy() for m in heads]),
+                      np.concatenate([m.bias.detach().numpy() for m in heads]))
+        # every product writes into a buffer of its own: no allocation per layer and step
+        self._buffers = [np.empty(w.shape[0], np.float32) for w, _ in [*self._layers, self._head]]
         self._stamp = stamp
 
     def __call__(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         self._refresh()
-        *body, (wm, bm), (ws, bs) = self._layers
         h = np.asarray(obs, np.float32)
-        for w, b in body:
-            h = np.maximum(w @ h + b, np.float32(0.0))
-        mean = wm @ h + bm
+        for (w, b), out in zip(self._layers, self._buffers):
+            np.matmul(w, h, out=out)
+            np.add(out, b, out=out)
+            h = np.maximum(out, np.float32(0.0), out=out)
+        w, b = self._head
+        heads = np.add(np.matmul(w, h, out=self._buffers[-1]), b, out=self._buffers[-1])
+        dim = heads.shape[0] // 2
         if deterministic:
-            return np.tanh(mean)
+            return np.tanh(heads[:dim])
+        noise = self.rng.standard_normal(dim, dtype=np.float32)
         # (np.minimum/np.maximum, not np.clip: the same values without np.clip's Python-level wrappers, ~5 µs)
-        log_std = np.minimum(np.maximum(ws @ h + bs, LOG_STD_MIN), LOG_STD_MAX)
-        noise = self.rng.standard_normal(mean.shape, dtype=np.float32)
-        return np.tanh(mean + np.exp(log_std) * noise)
+        log_std = np.minimum(np.maximum(heads[dim:], LOG_STD_MIN), LOG_STD_MAX)
+        return np.tanh(heads[:dim] + np.exp(log_std) * noise)
 
 
 def squashed_log_prob(u: torch.Tensor, mean: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
