@@ -69,6 +69,7 @@ class AgentNode:
         self.last_stats: dict[str, float] = {}
         self.resumed_from = -1
         self._sketch: Sketch | None = None
+        self._vectors_now: dict[str, np.ndarray] | None = None   # the consensus vectors as the last round left them
         self._cpu_end = 0.0
 
     # --- queries we make ---------------------------------------------------------------------------------
@@ -162,7 +163,9 @@ class AgentNode:
         """A fixed linear sketch of the consensus vectors (the same for every agent): the monitor's view."""
         if self.learner is None:
             return np.zeros(1, np.float32)
-        flat = np.concatenate([v.astype(np.float64) for _, v in sorted(self.learner.consensus_vectors().items())])
+        # the vectors the last round loaded (or kept) are the learner's until it trains again: no second flatten
+        vectors = self._vectors_now if self._vectors_now is not None else self.learner.consensus_vectors()
+        flat = np.concatenate([v for _, v in sorted(vectors.items())])
         if self._sketch is None:
             self._sketch = Sketch(len(flat), self.cfg.digest_size)
         return self._sketch(flat)
@@ -228,6 +231,7 @@ class AgentNode:
             self.rejects.add(ProtocolError(Reject.TIMEOUT, f"round {round_k}: no link with {report.missing}"))
         if report.received_from:   # with no link the mix is x_i itself: nothing to load
             self.learner.load_consensus_vectors(mixed)
+        self._vectors_now = mixed if report.received_from else ex.own
         self.counters["params_sent"] += len(report.sent_to)
         self.counters["params_received"] += len(report.received_from)
         self.counters["params_failed"] += len(report.missing)
@@ -380,6 +384,7 @@ class AgentNode:
         if self.spec.decentralized:
             self.prefetch_neighbours(episode)
         transitions, complete = self.run_episode(episode, first)
+        self._vectors_now = None          # training changes them
         c1, t1 = time.process_time(), time.monotonic()
         stats = self.train(transitions)
         c2, t2 = time.process_time(), time.monotonic()
@@ -401,7 +406,8 @@ class AgentNode:
                 "received_from": ";".join(map(str, report.received_from)),
                 "sent_to": ";".join(map(str, report.sent_to)), "missing": ";".join(map(str, report.missing)),
                 "self_weight": report.self_weight, **self.counters, **self.rejects.as_dict(), **inbound,
-                "wakeups": link.mailbox.blocked, **cpu, "buffer": len(self.replay) if self.replay is not None else 0}
+                "wakeups": link.mailbox.blocked,
+                "wakeups_idle": link.mailbox.idle_wakeups, **cpu, "buffer": len(self.replay) if self.replay is not None else 0}
 
     def run_forever(self) -> int:
         torch.set_num_threads(1)

@@ -100,10 +100,15 @@ def test_disagreement_hand_numbers():
 
 def test_sketch_hand_numbers():
     sk = Sketch(3, 2)
-    sk.bucket = np.array([0, 1, 0])
-    sk.sign = np.array([1.0, -1.0, -1.0])
+    np.testing.assert_array_equal(sk.bucket, [0, 1, 0])     # h(p) = p mod 2
+    sk.sign = np.array([1.0, -1.0, -1.0], np.float32)
     # d0 = +1*1 + (-1)*3 = -2 ; d1 = -1*2 = -2
     np.testing.assert_array_equal(sk(np.array([1.0, 2.0, 3.0])), [-2.0, -2.0])
+    sk = Sketch(5, 2)
+    sk.sign = np.array([1.0, 1.0, -1.0, 1.0, -1.0], np.float32)
+    # buckets 0 1 0 1 0: d0 = 1 - 3 - 5 = -7 ; d1 = 2 + 4 = 6
+    np.testing.assert_array_equal(sk(np.array([1.0, 2.0, 3.0, 4.0, 5.0])), [-7.0, 6.0])
+    np.testing.assert_array_equal(Sketch(1, 4)(np.array([2.0])), [2.0 * Sketch(1, 4).sign[0], 0, 0, 0])
 
 
 def test_sketch_is_the_same_for_every_agent_and_linear():
