@@ -3,7 +3,8 @@
 Graph- and transport-level link failures are rates applied every round by the topology service and the agents
 (``--link-failure-rate``, ``--transport-loss``). Process faults are scheduled by episode and carried out by the
 launcher: ``--fault kill_agent:agent=1,at=10,restart_after=2`` or ``--fault pause_agent:agent=2,at=5,for=4``.
-``random_schedule`` draws a seeded schedule of process faults.
+``random_schedule`` draws a seeded schedule of process faults. The ``crash_*`` kinds are not injected: the
+launcher's supervision records with them a child that died unplanned, and its restart (``--max-restarts``).
 """
 from __future__ import annotations
 
@@ -20,9 +21,19 @@ class FaultKind(str, enum.Enum):
     PAUSE_AGENT = "pause_agent"          # SIGSTOP an agent at an episode, SIGCONT after a duration
     KILL_ENV = "kill_env"                # SIGKILL the env server, restart it after a delay
     KILL_TOPOLOGY = "kill_topology"      # SIGKILL the topology service, restart it after a delay
+    CRASH_AGENT = "crash_agent"          # an agent (or the central learner) died unplanned; recorded, never injected
+    CRASH_ENV = "crash_env"              # the env server died unplanned
+    CRASH_TOPOLOGY = "crash_topology"    # the topology service died unplanned
 
 
 PROCESS_FAULTS = (FaultKind.KILL_AGENT, FaultKind.PAUSE_AGENT, FaultKind.KILL_ENV, FaultKind.KILL_TOPOLOGY)
+RATE_FAULTS = (FaultKind.LINK_FAILURE, FaultKind.TRANSPORT_LOSS)
+
+
+def crash_kind(process: str) -> FaultKind:
+    """The kind that records an unplanned death of the launcher's child ``process`` (agent_3, env_server, ...)."""
+    return {"env_server": FaultKind.CRASH_ENV, "topology": FaultKind.CRASH_TOPOLOGY}.get(process,
+                                                                                          FaultKind.CRASH_AGENT)
 
 
 @dataclass(frozen=True)
@@ -46,6 +57,9 @@ def parse_fault(text: str, n_agents: int) -> Fault:
     except ValueError:
         raise ValueError(f"unknown fault {kind_text!r}; process faults: "
                          f"{', '.join(k.value for k in PROCESS_FAULTS)}") from None
+    if kind not in PROCESS_FAULTS + RATE_FAULTS:
+        raise ValueError(f"{kind.value} is recorded by the launcher when a process dies unplanned; it cannot be "
+                         f"scheduled (use kill_agent, kill_env or kill_topology)")
     if kind not in PROCESS_FAULTS:
         raise ValueError(f"{kind.value} is a rate: use --{kind.value.replace('_', '-')}"
                          f"{'-rate' if kind is FaultKind.LINK_FAILURE else ''}")

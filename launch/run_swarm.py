@@ -5,8 +5,13 @@
 The launcher never trains. It writes RUN_DIR/config.json (every resolved setting), starts each role as its
 own OS process (logs in RUN_DIR/logs/), shows progress, and when the run ends writes RUN_DIR/curves.png from
 the env server's RUN_DIR/metrics.csv. With tensorboard installed it also mirrors the CSV files into
-RUN_DIR/tensorboard/ while the run goes (``launch/tensorboard_log.py``). Ctrl-C or any child's failure stops
-every child; the exit status is 0 only when every process finished cleanly.
+RUN_DIR/tensorboard/ while the run goes (``launch/tensorboard_log.py``).
+
+A child that dies unplanned (a crash, the OOM killer) is restarted like an injected kill: agents from their
+last checkpoint, the env server at the next episode, after a backoff of --restart-backoff-s doubling with each
+restart of that process (at most --restart-backoff-max-s), at most --max-restarts times per process. One that
+dies once more, or any death with --no-supervise, stops every child and the launcher exits 1 with a one-line
+reason. Ctrl-C stops every child (exit 130). The exit status is 0 when the env server played every episode.
 """
 from __future__ import annotations
 
@@ -30,7 +35,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 from agent_node.algorithms import algo  # noqa: E402
 from agent_node.config import LearnerConfig  # noqa: E402
 from env_server.server import EnvConfig, count_rows  # noqa: E402
-from launch.faults import Fault, FaultKind, parse_fault, random_schedule  # noqa: E402
+from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
 from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
 from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
@@ -81,6 +86,28 @@ def parse_agent_ids(text: str, n_agents: int) -> list[int]:
     return sorted(ids)
 
 
+def whole_number(text: str) -> int:
+    """An argparse type: an integer >= 0."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}")
+    return value
+
+
+def seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {text!r}") from None
+    if not 0 <= value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a number of seconds >= 0, got {text!r}")
+    return value
+
+
 def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
     parser = argparse.ArgumentParser(prog="run_swarm", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -98,8 +125,21 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
                             "pause_agent:agent=0,at=5,for=4 or kill_env:at=8,restart_after=1 (repeatable)")
     group.add_argument("--random-faults", type=int, default=0, metavar="K",
                        help="add K process faults drawn from the run seed")
+    group.add_argument("--max-restarts", type=whole_number, default=3, metavar="N",
+                       help="restart a process that dies unplanned at most N times, then fail the run "
+                            "(0: fail at the first death) (default: %(default)s)")
+    group.add_argument("--restart-backoff-s", type=seconds, default=1.0, metavar="S",
+                       help="wait S seconds before restarting a process that died, twice as long before each later "
+                            "restart of it (default: %(default)s)")
+    group.add_argument("--restart-backoff-max-s", type=seconds, default=30.0, metavar="S",
+                       help="the longest wait before a restart (default: %(default)s)")
+    group.add_argument("--no-supervise", action="store_true",
+                       help="do not restart processes that die unplanned: the first death fails the run "
+                            "(the same as --max-restarts 0)")
     group.add_argument("--quiet", action="store_true", help="print only the summary")
     args = parser.parse_args(argv)
+    if args.no_supervise:
+        args.max_restarts = 0
     sections = {}
     try:
         previous = {}
@@ -206,21 +246,56 @@ class Swarm:
         return "\n".join("    " + line for line in text[-lines:])
 
 
+def restart_args(name: str) -> list[str]:
+    """What a restarted child is started with: the env server continues the metrics, the others need nothing
+    (an agent loads its checkpoint by itself)."""
+    return ["--resume"] if name == "env_server" else []
+
+
+def how_it_ended(rc: int) -> str:
+    """``exited with status 2`` or ``exited with status -9 (SIGKILL)``."""
+    if rc < 0:
+        try:
+            return f"exited with status {rc} ({signal.Signals(-rc).name})"
+        except ValueError:
+            pass
+    return f"exited with status {rc}"
+
+
+def death_action(rc: int) -> str:
+    """The action column of faults.csv for a death: the signal that ended the process, or ``exit_<status>``."""
+    if rc < 0:
+        try:
+            return signal.Signals(-rc).name
+        except ValueError:
+            pass
+    return f"exit_{rc}"
+
+
+class FaultLog:
+    """RUN_DIR/faults.csv: one row per injected fault, unplanned death and restart (created at the first one)."""
+
+    HEADER = "time_s,episode,kind,target,action\n"
+
+    def __init__(self, out: Path):
+        self.path = out / "faults.csv"
+        self.started = time.monotonic()
+
+    def write(self, episode: int, kind: str, target: str, action: str) -> None:
+        new = not self.path.exists()
+        with open(self.path, "a") as fh:
+            fh.write((self.HEADER if new else "") + f"{time.monotonic() - self.started:.3f},{episode},{kind},{target},"
+                     f"{action}\n")
+        log.info("fault: %s %s at episode %d%s", action, target, episode, f" ({kind})" if kind else "")
+
+
 class FaultInjector:
     """Carries out the scheduled process faults as the run reaches their episodes; logs each to faults.csv."""
 
-    def __init__(self, swarm: Swarm, faults: list[Fault], out: Path):
+    def __init__(self, swarm: Swarm, faults: list[Fault], faults_log: FaultLog):
         self.swarm, self.pending = swarm, sorted(faults, key=lambda f: f.at_episode)
         self.timers: list[tuple[float, str, str]] = []   # (when, action, target)
-        self.path = out / "faults.csv"
-        if faults and not self.path.exists():
-            self.path.write_text("time_s,episode,kind,target,action\n")
-        self.started = time.monotonic()
-
-    def _log(self, episode: int, kind: str, target: str, action: str) -> None:
-        with open(self.path, "a") as fh:
-            fh.write(f"{time.monotonic() - self.started:.3f},{episode},{kind},{target},{action}\n")
-        log.info("fault: %s %s at episode %d", action, target, episode)
+        self._log = faults_log.write
 
     def poll(self, episodes_done: int) -> None:
         now = time.monotonic()
@@ -246,8 +321,54 @@ class FaultInjector:
             if action == "SIGCONT":
                 self.swarm.procs[target].send_signal(signal.SIGCONT)
             else:
-                self.swarm.start(target, *(["--resume"] if target == "env_server" else []))
+                self.swarm.start(target, *restart_args(target))
             self._log(episodes_done, "", target, action)
+
+
+class Supervisor:
+    """Restarts a child that died unplanned (a non-zero status or a signal the launcher did not send), as an
+    injected kill is restarted, after an exponential backoff and at most ``max_restarts`` times per process.
+    A child that exits 0 (an agent after the last episode) has not died. Every death and restart goes to
+    faults.csv with the process's crash kind (crash_agent, crash_env, crash_topology)."""
+
+    def __init__(self, swarm: Swarm, faults_log: FaultLog, max_restarts: int, backoff_s: float, backoff_max_s: float):
+        self.swarm, self.faults = swarm, faults_log
+        self.max_restarts, self.backoff_s, self.backoff_max_s = max_restarts, backoff_s, backoff_max_s
+        self.restarts: dict[str, int] = {}
+        self.waiting: dict[str, float] = {}   # name -> when to restart it
+
+    def delay(self, restarts_so_far: int) -> float:
+        return min(self.backoff_s * 2.0 ** restarts_so_far, self.backoff_max_s)
+
+    def poll(self, episode) -> str | None:
+        """Notice deaths and carry out restarts that are due; ``episode()`` counts the logged episodes. Returns
+        the one-line reason the run must stop (a process died with its restarts used up), else None."""
+        now = time.monotonic()
+        for name, rc in self.swarm.failed():
+            self.swarm.down.add(name)   # dead: not a failure any more, but waiting for its restart
+            done = self.restarts.get(name, 0)
+            kind = crash_kind(name).value
+            self.faults.write(episode(), kind, name, death_action(rc))
+            if done >= self.max_restarts:
+                if not self.max_restarts:   # --no-supervise / --max-restarts 0: the old fail-fast wording
+                    reason = f"{name} {how_it_ended(rc)}; stopping the swarm"
+                else:
+                    reason = (f"{name} {how_it_ended(rc)} again after {done} restart{'s' * (done != 1)} "
+                              f"(--max-restarts {self.max_restarts}); stopping the swarm")
+                self.faults.write(episode(), kind, name, "give_up")
+                log.error("%s. Last lines of its log:\n%s", reason, self.swarm.tail(name))
+                return reason
+            wait = self.delay(done)
+            self.restarts[name] = done + 1
+            self.waiting[name] = now + wait
+            log.warning("%s %s unplanned; restart %d of at most %d in %.1f s. Last lines of its log:\n%s", name,
+                        how_it_ended(rc), done + 1, self.max_restarts, wait, self.swarm.tail(name))
+        for name, when in list(self.waiting.items()):
+            if when <= now:
+                del self.waiting[name]
+                self.swarm.start(name, *restart_args(name))
+                self.faults.write(episode(), crash_kind(name).value, name, "restart")
+        return None
 
 
 def progress_line(metrics: Path, episodes: int, started: float) -> str | None:
@@ -289,25 +410,28 @@ def main(argv: list[str] | None = None) -> int:
              run.n_agents, run.task, run.episodes, out, " (resumed)" if run.resume else "")
     started = time.monotonic()
     swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized)
-    injector = FaultInjector(swarm, args.faults, out)
+    faults_log = FaultLog(out)
+    injector = FaultInjector(swarm, args.faults, faults_log)
+    supervisor = Supervisor(swarm, faults_log, args.max_restarts, args.restart_backoff_s, args.restart_backoff_max_s)
     board = TensorBoardMirror(out)
     if not board.enabled:
         log.info("tensorboard is not installed: no event files, the CSV files only (pip install tensorboard)")
     board.start(every_s=5.0)
     status = 0
+    failure = None
     last_print = 0.0
     try:
         while True:
-            bad = swarm.failed()
-            if bad:
-                for name, rc in bad:
-                    log.error("%s exited with status %d; stopping the swarm. Last lines of its log:\n%s",
-                              name, rc, swarm.tail(name))
-                status = 1
-                break
             finished = (swarm.procs["env_server"].poll() == 0 and "env_server" not in swarm.down if has_env
                         else all(p.poll() == 0 for p in swarm.procs.values()))
+            if not finished:
+                failure = supervisor.poll(lambda: count_rows(metrics))
+                if failure:
+                    status = 1
+                    break
             if finished:
+                for name in supervisor.waiting:
+                    log.warning("%s was waiting for its restart when the run finished; it is not restarted", name)
                 deadline = time.monotonic() + FINISH_GRACE_S + sections["net"].round_timeout_s
                 while time.monotonic() < deadline and any(p.poll() is None for p in swarm.procs.values()):
                     time.sleep(0.1)
@@ -336,7 +460,8 @@ def main(argv: list[str] | None = None) -> int:
         bad = swarm.failed()
         if bad:
             for name, rc in bad:
-                log.error("%s exited with status %d. Last lines of its log:\n%s", name, rc, swarm.tail(name))
+                log.error("%s %s. Last lines of its log:\n%s", name, how_it_ended(rc), swarm.tail(name))
+            failure = f"{name} {how_it_ended(rc)} after the run finished"
             status = 1
     wall = time.monotonic() - started
     if metrics.exists() and has_env:
@@ -348,6 +473,8 @@ def main(argv: list[str] | None = None) -> int:
         board_text = f"\ntensorboard --logdir {board.root}" if board.enabled else ""
         log.info("%s\nmetrics: %s\nplot:    %s\nlogs:    %s%s\nwall time %.1f s", line or "", metrics, plot,
                  out / "logs", board_text, wall)
+    if failure:
+        log.error("run failed: %s", failure)
     return status
 
 
