@@ -42,6 +42,26 @@ def swarm(out: Path, *args: str, timeout_s: float = 240.0):
         log.close()
 
 
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as fh:  # a zombie is not alive
+        return fh.read().split()[2] != "Z"
+
+
+def wait_gone(pids, timeout_s: float = 20.0) -> list[int]:
+    """Wait until none of ``pids`` is alive; those still alive after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        left = [p for p in pids if alive(p)]
+        if not left:
+            return []
+        time.sleep(0.05)
+    return [p for p in pids if alive(p)]
+
+
 def finish(proc: subprocess.Popen) -> int:
     return proc.wait(timeout=max(1.0, proc.deadline - time.monotonic()))
 

@@ -1,5 +1,6 @@
-"""The launcher's contract: bad flags fail fast with one line, a dying child stops the swarm with a non-zero
-status, Ctrl-C stops every child, and no process outlives the run."""
+"""The launcher's contract: bad flags fail fast with one line, without supervision a dying child stops the swarm
+with a non-zero status (with it, see test_supervise.py), Ctrl-C stops every child, and no process outlives the
+run."""
 from __future__ import annotations
 
 import json
@@ -11,28 +12,9 @@ import time
 
 import pytest
 
-from swarm_helpers import FAST, LAUNCHER, ROOT, finish, launcher_log, rows, swarm, wait_for_file
+from swarm_helpers import FAST, LAUNCHER, ROOT, finish, launcher_log, rows, swarm, wait_for_file, wait_gone
 
 pytestmark = pytest.mark.timeout(300)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    with open(f"/proc/{pid}/stat") as fh:  # a zombie is not alive
-        return fh.read().split()[2] != "Z"
-
-
-def _wait_gone(pids, timeout_s=20.0) -> list[int]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        left = [p for p in pids if _alive(p)]
-        if not left:
-            return []
-        time.sleep(0.05)
-    return [p for p in pids if _alive(p)]
 
 
 @pytest.mark.parametrize("flags, message", [
@@ -51,9 +33,9 @@ def test_bad_flags_are_one_line_errors(tmp_path, flags, message):
     assert not (tmp_path / "run").exists()  # nothing started, nothing written
 
 
-def _start_and_wait(tmp_path, episodes=400):
+def _start_and_wait(tmp_path, *flags, episodes=400):
     out = tmp_path / "run"
-    ctx = swarm(out, "--agents", "3", "--episodes", str(episodes), *FAST)
+    ctx = swarm(out, "--agents", "3", "--episodes", str(episodes), *FAST, *flags)
     proc = ctx.__enter__()
     wait_for_file(out / "pids.json", 60, proc)
     deadline = time.monotonic() + 120
@@ -66,14 +48,14 @@ def _start_and_wait(tmp_path, episodes=400):
     return out, ctx, proc, pids
 
 
-def test_a_killed_agent_fails_the_run_and_stops_the_rest(tmp_path):
-    out, ctx, proc, pids = _start_and_wait(tmp_path)
+def test_without_supervision_a_killed_agent_fails_the_run_and_stops_the_rest(tmp_path):
+    out, ctx, proc, pids = _start_and_wait(tmp_path, "--no-supervise")
     try:
         os.kill(pids["agent_1"], signal.SIGKILL)
         rc = finish(proc)
         assert rc == 1
-        assert "agent_1 exited with status -9" in launcher_log(out)
-        assert _wait_gone(pids.values()) == []
+        assert "agent_1 exited with status -9 (SIGKILL); stopping the swarm" in launcher_log(out)
+        assert wait_gone(pids.values()) == []
         assert len(rows(out / "metrics.csv")) < 400
     finally:
         ctx.__exit__(None, None, None)
@@ -84,7 +66,7 @@ def test_ctrl_c_stops_every_process(tmp_path):
     try:
         proc.send_signal(signal.SIGINT)
         assert finish(proc) == 130
-        assert _wait_gone(pids.values()) == []
+        assert wait_gone(pids.values()) == []
         assert "interrupted" in launcher_log(out)
         assert (out / "curves.png").exists()  # what ran is still plotted
     finally:
