@@ -169,8 +169,7 @@ class EnvServer:
             raise ProtocolError(Reject.DUPLICATE, f"action {slot}")
         if (msg.episode, msg.t) < self.clock:
             raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
-        self.actions[slot] = (np.clip(np.round(msg.action), 0, self.n_actions - 1) if self.n_actions
-                              else np.minimum(np.maximum(msg.action, -1.0), 1.0))   # = np.clip, without its wrappers
+        self.actions[slot] = msg.action      # clipped with the whole joint action in ``gather``
 
     def _on_ready(self, agent: int, msg: Ready) -> None:
         """Agents put their ready report again until the episode starts, so repeats are normal: one for an episode
@@ -258,6 +257,11 @@ class EnvServer:
                 missing += 1
             else:
                 joint[i] = a
+        # into the action space, for all N at once: a discrete index rounded into [0, n_actions), else [-1, 1]
+        if self.n_actions:
+            np.clip(np.round(joint, out=joint), 0, self.n_actions - 1, out=joint)
+        else:
+            np.clip(joint, -1.0, 1.0, out=joint)
         return joint, missing
 
     def env_action(self, action: np.ndarray):
