@@ -1,6 +1,7 @@
 """The learner's hyperparameters, in the order of the paper's Table 2, with its per-task values."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from agent_node.algorithms import ALGORITHMS, algo
@@ -27,6 +28,9 @@ class LearnerConfig:
     gamma: float = field(default=0.95, metadata={"help": "discount factor γ"})
     tau: float = field(default=0.01, metadata={"help": "target smoothing coefficient τ"})
     log_lambda_init: float = field(default=0.5, metadata={"help": "initial log λ_i"})
+    lambda_max: float = field(default=100.0, metadata={
+        "help": "λ_max of the projection Γ_λ onto [0, λ_max] (eq. 8): the dual step stops there, and a neighbour's "
+                "λ outside it is rejected (reason 'range')"})
     log_alpha_init: float = field(default=0.0, metadata={"help": "initial log α_i"})
     target_entropy: float = field(default=-2.0, metadata={"help": "target entropy H_0"})
     buffer_size: int = field(default=500_000, metadata={"help": "replay buffer size |B_i| (transitions)"})
@@ -69,6 +73,8 @@ class LearnerConfig:
             raise ValueError(f"--shaping-weight only applies to dac-er-shaped, not {self.algo}")
         if self.batch_size < 1 or self.buffer_size < self.batch_size:
             raise ValueError("need 1 <= batch_size <= buffer_size")
+        if not 0 < self.lambda_max < float("inf") or math.log(self.lambda_max) < self.log_lambda_init:
+            raise ValueError("need 0 < lambda_max < inf and log_lambda_init <= log(lambda_max)")
         if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:
             raise ValueError("need 0 < gamma < 1 and 0 <= tau <= 1")
 

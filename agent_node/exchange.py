@@ -40,14 +40,20 @@ class RoundReport:
     dropped_by_peer: int = 0
 
 
-def check_params(params: Params, round_k: int, shapes: dict[str, tuple], max_norm: float) -> dict[str, np.ndarray]:
-    """A neighbour's round-k parameters: the right round, groups, shapes, dtype and a sane norm, or ProtocolError."""
+def check_params(params: Params, round_k: int, shapes: dict[str, tuple], max_norm: float,
+                 lambda_max: float = float("inf")) -> dict[str, np.ndarray]:
+    """A neighbour's round-k parameters: the right round, groups, shapes, dtype, a sane norm and λ in
+    [0, λ_max] (the set Γ_λ projects onto: no honest agent holds another λ), or ProtocolError."""
     if params.round != round_k:
         raise ProtocolError(Reject.STALE if params.round < round_k else Reject.FIELD, f"round {params.round}")
     if set(params.tensors) != set(shapes):
         raise ProtocolError(Reject.FIELD, f"parameter groups {sorted(params.tensors)}")
     for name, arr in params.tensors.items():
         check_shape(arr, shapes[name], name)
+    lam = params.tensors.get("lambda")
+    if lam is not None and not all(0.0 <= float(v) <= lambda_max for v in lam):
+        raise ProtocolError(Reject.RANGE, f"λ = {lam.tolist()} outside [0, {lambda_max:g}]")
+    for name, arr in params.tensors.items():
         norm = float(np.linalg.norm(arr))
         if norm > max_norm:
             raise ProtocolError(Reject.NORM, f"{name} has norm {norm:.3g} > {max_norm:g}")
@@ -57,12 +63,13 @@ def check_params(params: Params, round_k: int, shapes: dict[str, tuple], max_nor
 class ParameterExchange:
     def __init__(self, *, round_k: int, agent: int, run_id: str, neighbours: list[int], weights: dict[int, float],
                  self_weight: float, own: dict[str, np.ndarray], shapes: dict[str, tuple], max_norm: float,
-                 symmetric: bool, alive: set[int], rejects: RejectCounter,
+                 symmetric: bool, lambda_max: float = float("inf"), alive: set[int], rejects: RejectCounter,
                  send_params: Callable[[list[int], bytes], None], send_verdict: Callable[[int, int, bool], None],
                  dropped_in_transport: Callable[[int], bool] = lambda j: False):
         self.round, self.agent, self.rid = round_k, agent, run_id
         self.neighbours, self.weights, self.self_weight = list(neighbours), dict(weights), self_weight
         self.own, self.shapes, self.max_norm, self.symmetric = own, shapes, max_norm, symmetric
+        self.lambda_max = lambda_max
         self.rejects = rejects
         self._send_params, self._send_verdict, self._dropped = send_params, send_verdict, dropped_in_transport
         # a neighbour known to be gone is a failed link at once (it mixes nothing this round either)
@@ -87,7 +94,7 @@ class ParameterExchange:
             raise ProtocolError(Reject.NOT_NEIGHBOUR, f"agent {sender} in round {self.round}")
         if sender in self.received or sender in self.told:
             raise ProtocolError(Reject.DUPLICATE, f"parameters of round {self.round} from {sender}")
-        tensors = check_params(params, self.round, self.shapes, self.max_norm)
+        tensors = check_params(params, self.round, self.shapes, self.max_norm, self.lambda_max)
         self.pending.discard(sender)
         if self._dropped(sender):
             self.report.dropped_in_transport += 1

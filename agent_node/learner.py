@@ -162,6 +162,8 @@ class Learner:
             self.lambda_opt.zero_grad()
             loss_d.backward()
             self.lambda_opt.step()
+            with torch.no_grad():   # Γ_λ's upper end (its lower end, 0, holds by the log parameterisation)
+                self.log_lambda.clamp_(max=math.log(self.cfg.lambda_max))
             stats["loss_dual"] = loss_d.item()
             stats["qc_mean"] = qc_buffer.mean().item()
         if self.cfg.entropy:

@@ -30,18 +30,30 @@ from swarm_transport.mailbox import SAMPLE
 
 log = logging.getLogger("agent")
 MAX_EARLY = 8   # parameter pushes and verdicts kept per sender for rounds not yet begun, at most
+MAX_LATER_STARTS = 4   # first Steps (t = 0) kept of episodes beyond the next one (a paused agent rejoins at one)
 
 
 class Stopped(Exception):
     """The run is over (stop command, SIGTERM) or a peer we cannot do without is gone."""
 
 
+class Unrecoverable(Stopped):
+    """This agent cannot take part in this run however often it is started (settings that differ from the env
+    server's, another N, a task its algorithm cannot learn, a checkpoint it cannot read): exit status
+    EXIT_UNRECOVERABLE, which the launcher's supervisor does not restart."""
+
+
+EXIT_UNRECOVERABLE = 3
+
+
 class AgentLink:
     def __init__(self, session: zenoh.Session, *, run_id: str, n_agents: int, agent: int, acting_for: list[int],
-                 decentralized: bool, rejects: RejectCounter, shared_memory: bool = False):
+                 decentralized: bool, rejects: RejectCounter, shared_memory: bool = False,
+                 episodes: int | None = None):
         """``agent`` -1: the central learner, which acts for (and hears the steps of) every agent. ``shared_memory``:
         push parameters through one shared-memory buffer per round (the session must have it enabled)."""
         self.session, self.rid, self.n, self.agent = session, run_id, n_agents, agent
+        self.episodes = episodes     # the run's length: no Step, Params or Verdict is of a later episode or round
         self.acting_for, self.rejects = list(acting_for), rejects
         me = agent if agent >= 0 else "*"
         self.mailbox = Mailbox(session, keys.agent_inbox(run_id, me),
@@ -186,15 +198,20 @@ class AgentLink:
                 check_index(sender, self.n, f"{leaf} sender")
                 if to != self.agent:
                     raise ProtocolError(Reject.SENDER, f"{leaf} for agent {to}")
+                self.received[leaf] += 1
+                msg = decode(sample.payload.to_bytes(), Params if leaf == "params" else Verdict, self.rid, sender)
+                if self.episodes is not None and msg.round >= self.episodes:
+                    raise ProtocolError(Reject.FUTURE, f"{leaf} of round {msg.round}; the run has {self.episodes}")
                 if leaf == "params":
-                    self._on_params(sender, sample.payload.to_bytes())
+                    self._on_params(sender, msg)
                 else:
-                    self._on_verdict(sender, decode(sample.payload.to_bytes(), Verdict, self.rid, sender))
+                    self._on_verdict(sender, msg)
             elif leaf == "control" and len(parts) == 2:
                 self.received["control"] += 1
                 msg = decode(sample.payload.to_bytes(), Control, self.rid, "env")
-                if msg.command == "stop":
-                    self.stopping = True
+                if msg.command != "stop":
+                    raise ProtocolError(Reject.FIELD, f"unknown control command {msg.command[:40]!r}")
+                self.stopping = True
             else:
                 raise ProtocolError(Reject.MSG_TYPE, "no message travels on this key")
         except ProtocolError as err:
@@ -209,19 +226,39 @@ class AgentLink:
         if agent not in self.acting_for:
             raise ProtocolError(Reject.SENDER, f"step for agent {agent}")
         msg = decode(payload, Step, self.rid, "env")
+        if self.obs_shape is not None:
+            check_shape(msg.obs, self.obs_shape, "obs")
         if msg.episode < self.current_episode:
             raise ProtocolError(Reject.STALE, f"step of episode {msg.episode} < {self.current_episode}")
+        self._check_later_step(msg)
         slot = self.steps.setdefault((msg.episode, msg.t), {})
         if agent in slot:
             raise ProtocolError(Reject.DUPLICATE, f"step {msg.episode}/{msg.t} of agent {agent}")
-        if self.obs_shape is not None:
-            check_shape(msg.obs, self.obs_shape, "obs")
         slot[agent] = msg
 
-    def _on_params(self, sender: int, payload: bytes) -> None:
-        self.received["params"] += 1
+    def _check_later_step(self, msg: Step) -> None:
+        """Steps are kept for this episode and the next one. Of a later episode only its first Step is kept (an
+        agent that was paused rejoins the run there), at most MAX_LATER_STARTS of them, and none of an episode
+        past the end of the run: a forged Step from the future is a counted rejection, not a stored trap."""
+        if self.episodes is not None and msg.episode >= self.episodes:
+            raise ProtocolError(Reject.FUTURE, f"step of episode {msg.episode}; the run has {self.episodes}")
+        if msg.episode <= self.current_episode + 1:
+            return
+        if msg.t != 0:
+            raise ProtocolError(Reject.FUTURE, f"step {msg.episode}/{msg.t}, an episode not begun here "
+                                               f"(now {self.current_episode})")
+        later = sorted({e for e, t in self.steps if e > self.current_episode + 1})
+        if msg.episode not in later and len(later) >= MAX_LATER_STARTS:
+            if msg.episode < later[0]:
+                raise ProtocolError(Reject.FUTURE, f"start of episode {msg.episode}: {MAX_LATER_STARTS} later "
+                                                   "starts already kept")
+            for key in [k for k in self.steps if k[0] == later[0]]:
+                del self.steps[key]
+            self.rejects.add(ProtocolError(Reject.FUTURE, f"dropped the start of episode {later[0]}: more than "
+                                                          f"{MAX_LATER_STARTS} later starts"))
+
+    def _on_params(self, sender: int, msg: Params) -> None:
         ex = self.exchange
-        msg = decode(payload, Params, self.rid, sender)
         round_k = msg.round
         if ex is not None and round_k == ex.round:
             ex.offer(sender, msg)
@@ -235,7 +272,6 @@ class AgentLink:
             raise ProtocolError(Reject.STALE, f"parameters of round {round_k}, last round {self.last_round}")
 
     def _on_verdict(self, sender: int, msg: Verdict) -> None:
-        self.received["verdict"] += 1
         ex = self.exchange
         if ex is not None and msg.round == ex.round:
             ex.on_verdict(sender, msg.got)

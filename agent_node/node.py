@@ -28,7 +28,7 @@ from agent_node.consensus import Sketch
 from agent_node.csvlog import CsvLog
 from agent_node.exchange import ParameterExchange, RoundReport
 from agent_node.factory import TaskMismatch, make_learner
-from agent_node.link import AgentLink, Stopped
+from agent_node.link import EXIT_UNRECOVERABLE, AgentLink, Stopped, Unrecoverable
 from agent_node.replay import EpisodeReplay
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, settings_differences, shared_settings
@@ -38,6 +38,7 @@ from swarm_transport import exit_process, open_session
 
 log = logging.getLogger("agent")
 OVERTAKEN = object()    # a later episode started while we waited for a step of this one
+OVERTAKEN_GRACE_S = 0.5   # how long the next step may be late before a later episode's start counts as overtaking
 RETRY_S = 0.02          # pause before re-asking a queryable that was not (yet) reachable
 READY_RESEND_S = 1.0    # a ready report is put again this often until its episode starts (a lost put costs 1 s)
 
@@ -127,11 +128,17 @@ class AgentNode:
         link = self.link
         digest = self.digest()
         sent_at, tokens = -1e9, -1
+        begun = time.monotonic()
 
         def started():
             nonlocal sent_at, tokens
+            # the newest episode begun, but a later one than ours only once ours is late (a step_timeout_s): an
+            # agent that was paused rejoins where the run is, while one forged start cannot make a healthy agent
+            # jump ahead
+            late = time.monotonic() - begun >= self.net.step_timeout_s
             for (e, t), slot in sorted(link.steps.items(), reverse=True):
-                if t == 0 and e >= episode and (len(slot) == len(self.acting_for) or not self.spec.decentralized):
+                if (t == 0 and (e == episode or (e > episode and late))
+                        and (len(slot) == len(self.acting_for) or not self.spec.decentralized)):
                     return next(iter(slot.values()))
             if time.monotonic() - sent_at >= READY_RESEND_S or link.env_tokens != tokens:
                 link.put_ready(episode, self.last_stats, digest)
@@ -169,6 +176,11 @@ class AgentNode:
         if self._sketch is None:
             self._sketch = Sketch(len(flat), self.cfg.digest_size)
         return self._sketch(flat)
+
+    @property
+    def lambda_max(self) -> float:
+        """The upper end of Γ_λ: the linear algorithm's own, else the learner's."""
+        return self.linear_cfg.lambda_max if self.spec.linear and self.linear_cfg else self.cfg.lambda_max
 
     def model_counts(self) -> dict[str, int]:
         """What this process holds, in Table 1's terms (a double-Q reward critic counts as one critic)."""
@@ -214,7 +226,7 @@ class AgentNode:
         ex = ParameterExchange(
             round_k=round_k, agent=self.agent, run_id=self.rid, neighbours=nbrs, weights=weights, self_weight=self_w,
             own=self.learner.consensus_vectors(), shapes=self.shapes["vectors"], max_norm=self.cfg.max_param_norm,
-            symmetric=self.net.symmetric_links, alive=link.alive_agents, rejects=self.rejects,
+            symmetric=self.net.symmetric_links, lambda_max=self.lambda_max, alive=link.alive_agents, rejects=self.rejects,
             send_params=link.put_params, send_verdict=link.put_verdict,
             dropped_in_transport=lambda j: self._dropped_in_transport(j, round_k))
         ex.start()
@@ -249,13 +261,15 @@ class AgentNode:
         joint = self.learner.act_all(obs_ND)
         return {j: joint[j] for j in self.acting_for}
 
-    def _step_outcome(self, episode: int, t: int):
+    def _step_outcome(self, episode: int, t: int, since: float):
         """The next step with this agent's reward and cost (the team mean for a central learner); ``OVERTAKEN`` once
         a later episode has begun (we fell behind, e.g. after a pause: waiting for the rest of this one would only
         delay joining the next)."""
         slot = self.link.steps.get((episode, t + 1))
         if slot is None or len(slot) < len(self.acting_for):
-            return OVERTAKEN if any(e > episode for e, _ in self.link.steps) else None
+            # a later episode's start (which one Step, forged, can fake) counts only once our own next step is late
+            late = time.monotonic() - since >= OVERTAKEN_GRACE_S
+            return OVERTAKEN if late and any(e > episode and s == 0 for e, s in self.link.steps) else None
         if len(self.acting_for) == 1:
             step = slot[self.agent]
             return step, step.reward, step.cost
@@ -273,7 +287,8 @@ class AgentNode:
             t = step.t
             for j, action in self.act(step.obs).items():
                 link.put_action(j, episode, t, action)
-            got = link.wait_for(lambda: self._step_outcome(episode, t),
+            since = time.monotonic()
+            got = link.wait_for(lambda: self._step_outcome(episode, t, since),
                                 self.net.step_timeout_s + self.net.action_timeout_s, f"step {episode}/{t + 1}")
             if got is None or got is OVERTAKEN:
                 self.counters["steps_missed"] += 1
@@ -340,7 +355,7 @@ class AgentNode:
             self.learner.load_state_dict(checkpoint.to_arrays(state["learner"]) if self.spec.linear
                                          else state["learner"])
         except Exception as exc:  # noqa: BLE001 - a bad checkpoint must not be half-loaded silently
-            raise Stopped(f"cannot resume from {path}: {exc}") from None
+            raise Unrecoverable(f"cannot resume from {path}: {exc}") from None
         self.counters.update(state["counters"])
         if self.replay is not None and state.get("replay") is not None:
             self.replay.add_recent({k: v.numpy() for k, v in state["replay"].items()})
@@ -353,7 +368,7 @@ class AgentNode:
     def build(self, ack: Ack) -> None:
         """Size the learner from the served task's spec; a restarted process loads its checkpoint here."""
         if ack.n_agents != self.run.n_agents:
-            raise Stopped(f"env serves {ack.n_agents} agents, this run has {self.run.n_agents}")
+            raise Unrecoverable(f"env serves {ack.n_agents} agents, this run has {self.run.n_agents}")
         n = self.run.n_agents
         self.shapes = {"obs_dim": ack.obs_dim, "act_dim": ack.act_dim}
         try:
@@ -362,7 +377,7 @@ class AgentNode:
                                         episode_length=self.run.episode_length,
                                         seed=self.run.seed * 7919 + max(self.agent, 0), linear_cfg=self.linear_cfg)
         except TaskMismatch as err:
-            raise Stopped(str(err)) from None
+            raise Unrecoverable(str(err)) from None
         if not self.spec.linear:
             self.replay = EpisodeReplay(self.cfg.buffer_size, self.run.episode_length, n, ack.obs_dim, ack.act_dim)
         self.shapes["vectors"] = {k: v.shape for k, v in self.learner.consensus_vectors().items()}
@@ -416,7 +431,8 @@ class AgentNode:
         try:
             self.link = link = AgentLink(session, run_id=self.rid, n_agents=self.run.n_agents, agent=self.agent,
                                          acting_for=self.acting_for, decentralized=self.spec.decentralized,
-                                         rejects=self.rejects, shared_memory=self.net.shared_memory)
+                                         rejects=self.rejects, shared_memory=self.net.shared_memory,
+                                         episodes=self.run.episodes)
             signal.signal(signal.SIGTERM, lambda *_: setattr(link, "stopping", True))
             ack = self.ask(keys.env_spec(self.rid), ("spec",),
                            lambda b: self.read_spec(decode(b, Ack, self.rid, "env")),
@@ -426,7 +442,7 @@ class AgentNode:
             if self.settings and ack.settings:
                 differ = settings_differences(self.settings, json.loads(ack.settings))
                 if differ:
-                    raise Stopped("this host's run settings differ from the env server's (launch every host with "
+                    raise Unrecoverable("this host's run settings differ from the env server's (launch every host with "
                                   "the same run flags, docs/multi-host.md): " + "; ".join(differ))
             self.build(ack)
             link.obs_shape = (self.run.n_agents, self.shapes["obs_dim"])
@@ -459,7 +475,7 @@ class AgentNode:
                     self.save_checkpoint(self.counters["episodes"])
                 return 0
             log.error("%s giving up: %s", self.name, why)
-            return 2
+            return EXIT_UNRECOVERABLE if isinstance(why, Unrecoverable) else 2
         finally:
             if self.link is not None:
                 self.link.close()

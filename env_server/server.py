@@ -17,6 +17,7 @@ import importlib
 import json
 import logging
 import os
+import re
 import signal
 import time
 from collections import Counter
@@ -54,6 +55,25 @@ def count_rows(path: Path) -> int:
         return 0
     with open(path, newline="") as fh:
         return max(0, sum(1 for _ in csv.reader(fh)) - 1)
+
+
+MAX_STATS = 64                      # scalar figures in one ready report, at most
+STAT_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
+MAX_STAT = 1e12                     # |value| of a reported figure, at most
+MAX_DIGEST = 65536                  # entries of a ready report's parameter sketch, at most
+
+
+def check_ready_report(msg: Ready) -> None:
+    """A ready report's stats and digest are shown in metrics.csv: a bounded number of named figures of sane size,
+    and a flat float32 sketch, or a counted rejection."""
+    if len(msg.stats) > MAX_STATS:
+        raise ProtocolError(Reject.RANGE, f"{len(msg.stats)} stats > {MAX_STATS}")
+    for name, value in msg.stats.items():
+        if not STAT_NAME.fullmatch(name) or abs(value) > MAX_STAT:
+            raise ProtocolError(Reject.RANGE, f"stat {name[:70]!r} = {value:.3g}")
+    if msg.digest.ndim != 1 or not 1 <= msg.digest.size <= MAX_DIGEST:
+        raise ProtocolError(Reject.SHAPE, f"digest of shape {msg.digest.shape}")
+    check_shape(msg.digest, msg.digest.shape, "digest")   # float32
 
 
 def read_header(path: Path) -> list[str]:
@@ -175,6 +195,9 @@ class EnvServer:
         """Agents put their ready report again until the episode starts, so repeats are normal: one for an episode
         whose barrier already counted this agent is ignored. A report for an episode already under way, from an
         agent not counted for it (restarted, resumed, or late), makes it ready for the next one."""
+        if not 0 <= msg.episode <= self.run.episodes:
+            raise ProtocolError(Reject.RANGE, f"ready for episode {msg.episode}; the run has {self.run.episodes}")
+        check_ready_report(msg)
         if msg.episode <= self.counted.get(agent, -1):
             return
         episode = max(msg.episode, self.next_episode)
@@ -320,6 +343,7 @@ class EnvServer:
         self.playing: list[int] = []
         self.lagging: set[int] = set()
         rid = self.rid
+        status = 2
         try:
             self.mailbox = Mailbox(self.session, keys.env_inbox(rid), keys.env_wake(rid))
             self.step_pubs = [self.session.declare_publisher(keys.agent_step(rid, i), congestion_control=PER_STEP)
@@ -366,12 +390,15 @@ class EnvServer:
             log.info("env server done: %d episodes, %d missing actions, received %s, largest payload %d B, "
                      "rejects %s", self.next_episode, self.missing_actions, dict(self.received), self.max_payload,
                      dict(self.rejects.counts))
-            (out / "env_server.json").write_text(json.dumps({
-                "pid": os.getpid(), "episodes": self.next_episode, "missing_actions": self.missing_actions,
-                "received": dict(self.received), "wakeups": self.mailbox.blocked, "max_payload_bytes": self.max_payload,
-                "rejects": self.rejects.as_dict()}, indent=2, sort_keys=True))
+            status = 0
             return 0
         finally:
+            # written however the server ends (a failed start or barrier too), so an operator sees its counters
+            (out / "env_server.json").write_text(json.dumps({
+                "pid": os.getpid(), "episodes": self.next_episode, "missing_actions": self.missing_actions,
+                "received": dict(self.received), "wakeups": self.mailbox.blocked if self.mailbox else 0,
+                "max_payload_bytes": self.max_payload, "rejects": self.rejects.as_dict(),
+                "status": "done" if status == 0 else "failed"}, indent=2, sort_keys=True))
             for d in decls:
                 d.undeclare()
             if self.mailbox is not None:

@@ -34,6 +34,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 
 from agent_node.algorithms import algo  # noqa: E402
 from agent_node.config import LearnerConfig  # noqa: E402
+from agent_node.link import EXIT_UNRECOVERABLE  # noqa: E402
 from env_server.server import EnvConfig, count_rows  # noqa: E402
 from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
@@ -349,8 +350,10 @@ class Supervisor:
             done = self.restarts.get(name, 0)
             kind = crash_kind(name).value
             self.faults.write(episode(), kind, name, death_action(rc))
-            if done >= self.max_restarts:
-                if not self.max_restarts:   # --no-supervise / --max-restarts 0: the old fail-fast wording
+            if done >= self.max_restarts or rc == EXIT_UNRECOVERABLE:
+                if rc == EXIT_UNRECOVERABLE and self.max_restarts:   # its own log says why; restarting cannot help
+                    reason = f"{name} {how_it_ended(rc)} (cannot take part in this run: not restarted); stopping the swarm"
+                elif not self.max_restarts:   # --no-supervise / --max-restarts 0: the old fail-fast wording
                     reason = f"{name} {how_it_ended(rc)}; stopping the swarm"
                 else:
                     reason = (f"{name} {how_it_ended(rc)} again after {done} restart{'s' * (done != 1)} "

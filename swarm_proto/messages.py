@@ -47,6 +47,8 @@ class Reject(str, enum.Enum):
     SHAPE = "shape"                    # array bytes do not match its shape, or shape not the expected one
     NON_FINITE = "non_finite"          # NaN or Inf in a float field or array
     STALE = "stale"                    # an old episode, step or round
+    FUTURE = "future"                  # an episode, step or round this receiver cannot be at yet (or the run has not)
+    RANGE = "range"                    # a value outside what it can be (λ outside [0, λ_max], an unknown stat, ...)
     DUPLICATE = "duplicate"            # already received for this step or round
     NOT_NEIGHBOUR = "not_neighbour"    # parameters pushed by an agent that is not a round-k neighbour
     NORM = "norm"                      # parameters with an absurd norm (treated as a failed link)
@@ -321,8 +323,8 @@ def decode_any_sender(payload: bytes, expect: type, run_id: str) -> tuple[Any, A
         raise
     except Exception as exc:  # noqa: BLE001 - every msgpack failure becomes a decode reject
         raise ProtocolError(Reject.DECODE, f"not msgpack ({type(exc).__name__})") from None
-    if type(envelope) is not dict or not _ENVELOPE <= envelope.keys():
-        raise ProtocolError(Reject.DECODE, "not a message envelope")
+    if type(envelope) is not dict or envelope.keys() != _ENVELOPE:
+        raise ProtocolError(Reject.DECODE, "not a message envelope (exactly v, type, run, src and body)")
     for name, kinds, reason in _ENVELOPE_TYPES:
         if type(envelope[name]) not in kinds:  # exact types: no bools, no arrays, nothing that compares oddly
             raise ProtocolError(reason, f"envelope field {name!r} is a {type(envelope[name]).__name__}")

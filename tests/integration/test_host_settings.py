@@ -19,13 +19,16 @@ def test_an_agent_host_with_other_run_flags_is_refused_and_the_others_train_on(t
               "--rendezvous", f"tcp/127.0.0.1:{free_port()}", "--start-timeout-s", "20", *FAST]
     a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
     # host c: its own folder and checkpoint cadence are its own business; another critic learning rate is not.
-    # A restart would be refused again: host c does not supervise, so its launcher gives up at the first refusal
+    # A restart would be refused again: the agent exits with status 3 (unrecoverable), which host c's supervisor
+    # does not restart, so its launcher gives up at the first refusal
     with swarm(a, "--role", "env,topology", *common) as env_host, \
             swarm(b, "--role", "agents", "--agent-ids", "0,1", *common) as agents_b, \
             swarm(c, "--role", "agents", "--agent-ids", "2", *common, "--lr-q", "0.002",
-                  "--checkpoint-every", "7", "--no-supervise") as agents_c:
+                  "--checkpoint-every", "7") as agents_c:
         assert finish(agents_c) == 1, launcher_log(c)
-        assert "run failed: agent_2 exited with status 2; stopping the swarm" in launcher_log(c)
+        assert ("run failed: agent_2 exited with status 3 (cannot take part in this run: not restarted); "
+                "stopping the swarm") in launcher_log(c)
+        assert "restart" not in (c / "faults.csv").read_text().split("\n", 1)[1]
         log_c = (c / "logs" / "agent_2.log").read_text()
         assert "run settings differ from the env server's" in log_c, log_c[-2000:]
         assert "learner.lr_q: 0.002 here, 0.005 there" in log_c   # Table 2: l_Q = 5e-3

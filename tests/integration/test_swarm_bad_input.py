@@ -16,7 +16,7 @@ import zenoh
 from swarm_helpers import (FAST, config, finish, hostile_peer, launcher_log, rows, swarm, wait_for_file, wait_peers,
                            wait_rows)
 from swarm_proto import keys
-from swarm_proto.messages import SCHEMA_VERSION, Action, Params, Step, encode
+from swarm_proto.messages import SCHEMA_VERSION, Action, Control, Params, Ready, Step, encode
 from topology.graph import sample_graph
 
 pytestmark = pytest.mark.timeout(300)
@@ -55,6 +55,19 @@ def test_malformed_messages_are_counted_and_the_run_goes_on(tmp_path):
             for i in range(3):   # each agent's own step key
                 for payload in bad_steps:
                     session.put(keys.agent_step(rid, i), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            # Steps from the future: past the run's end, or inside an episode that has not begun (issue 20: one such
+            # Step used to make every agent abandon every later episode); each a counted rejection, never stored
+            ahead = int(wait_rows(out / "metrics.csv", done_rounds + 1, proc)) + 12
+            for i in range(3):
+                for payload in (step(10**6, 3, good_obs), step(EPISODES + 5, 0, good_obs), step(ahead, 5, good_obs)):
+                    session.put(keys.agent_step(rid, i), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+            session.put(keys.agent_control(rid, 1), encode(Control("explode", 0), rid, "env"))          # field
+            ready_key = keys.env_ready(rid, 2)
+            digest = np.zeros(cfg["learner"]["digest_size"], np.float32)
+            session.put(ready_key, encode(Ready(-5, {}, digest), rid, 2))                                # range
+            session.put(ready_key, encode(Ready(2**64 - 1, {}, digest), rid, 2))                         # range
+            session.put(ready_key, encode(Ready(3, {f"junk{k}": 1.0 for k in range(2000)}, digest), rid, 2))  # range
+            session.put(ready_key, encode(Ready(3, {}, np.zeros(4)), rid, 2))                            # dtype
             session.put(keys.agent_step(rid, 0), step(10**6, 0, good_obs, reward=float("nan")))    # non_finite
             session.put(keys.agent_step(rid, 0), _envelope({"episode": 10**6, "t": 0}, rid, "env"))  # field
             action_key = keys.env_action(rid, 1)
@@ -95,7 +108,14 @@ def test_malformed_messages_are_counted_and_the_run_goes_on(tmp_path):
     assert int(last[2]["rejected_field"]) == 1
     assert int(last[2]["rejected_stale"]) >= 1
     assert int(last[0]["rejected_not_neighbour"]) == probes
+    assert int(last[1]["rejected_field"]) == 1        # the unknown control command
+    for i in range(3):   # the forged future Steps cost nothing: every agent played every episode whole
+        assert int(last[i]["rejected_future"]) == 3, i
+        agent_rows = rows(out / f"agent_{i}.csv")
+        assert len(agent_rows) == EPISODES and all(r["complete"] == "1" for r in agent_rows), i
+        assert int(agent_rows[-1]["steps_missed"]) == 0, i
 
     env = json.loads((out / "env_server.json").read_text())["rejects"]
     assert env["rejected_decode"] == 2 and env["rejected_shape"] == 1 and env["rejected_sender"] == 1
     assert env["rejected_stale"] >= 1
+    assert env["rejected_range"] == 3 and env["rejected_dtype"] == 1

@@ -18,6 +18,20 @@ def test_good_parameters_pass():
     assert set(check_params(params(), 5, SHAPES, 100.0)) == {"actor", "critic_r"}
 
 
+@pytest.mark.parametrize("lam, ok", [(0.0, True), (1.65, True), (10.0, True), (10.01, False), (777.0, False),
+                                     (-0.5, False)])
+def test_a_neighbours_lambda_must_lie_in_the_projection_set(lam, ok):
+    # λ_max = 10: Γ_λ projects onto [0, 10], so no honest agent serves λ outside it (issue 20: λ = 777 spread)
+    shapes = {**SHAPES, "lambda": (1,)}
+    p = Params(round=5, tensors={**params().tensors, "lambda": np.array([lam], np.float32)})
+    if ok:
+        assert check_params(p, 5, shapes, 100.0, lambda_max=10.0)["lambda"][0] == np.float32(lam)
+    else:
+        with pytest.raises(ProtocolError) as err:
+            check_params(p, 5, shapes, 100.0, lambda_max=10.0)
+        assert err.value.reason is Reject.RANGE
+
+
 @pytest.mark.parametrize("bad, reason", [
     (params(round_k=4), Reject.STALE),
     (params(round_k=6), Reject.FIELD),
@@ -128,3 +142,24 @@ def test_a_spec_reply_with_settings_or_none_is_read():
     for settings in ("", '{"run": {"n_agents": 3}}'):
         ack = Ack(episode=0, n_agents=3, obs_dim=4, act_dim=2, settings=settings)
         assert AgentNode.read_spec(ack) is ack
+
+
+def test_the_dual_step_stops_at_lambda_max():
+    import math
+
+    import torch
+
+    from agent_node.config import LearnerConfig
+    from agent_node.learner import Learner
+    torch.set_num_threads(1)
+    cfg = LearnerConfig(hidden=8, batch_size=4, lambda_max=2.0, lr_lambda=10.0, cost_threshold=-100.0).resolved("formation")
+    lr = Learner(agent=0, n_agents=2, obs_dim=3, act_dim=2, cfg=cfg, episode_length=25, seed=0)
+    with torch.no_grad():
+        lr.log_lambda.fill_(math.log(1.99))
+    rng = np.random.default_rng(0)
+    batch = {"obs": rng.random((4, 2, 3), dtype=np.float32), "act": rng.random((4, 2, 2), dtype=np.float32),
+             "next_obs": rng.random((4, 2, 3), dtype=np.float32), "reward": np.zeros(4, np.float32),
+             "cost": np.full(4, 100.0, np.float32), "terminated": np.zeros(4, bool)}
+    for _ in range(5):   # cost far above b̄ = -100 and a large dual step push λ up; Γ_λ holds it at λ_max = 2
+        lr.update(batch)
+    assert lr.lam == pytest.approx(2.0, rel=1e-6)

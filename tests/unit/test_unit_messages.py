@@ -162,6 +162,7 @@ def test_reject_decode_for_garbage_and_non_envelopes():
     env = _envelope()
     del env["body"]
     assert _reason(_pack(env), Control) == Reject.DECODE
+    assert _reason(_pack({**_envelope(), "extra": 1}), Control) == Reject.DECODE   # exactly the five keys
     assert _reason(_pack({1: 2}), Control) == Reject.DECODE  # non-string map key
     bad_utf8 = msgpack.packb({"v": 1}, use_bin_type=True).replace(b"\xa1v", b"\xa1\xff")
     assert _reason(bad_utf8, Control) == Reject.DECODE
@@ -413,7 +414,7 @@ def test_reject_counter_counts_and_logs_only_the_first_few(caplog):
     assert counter.total() == 5
     assert counter.counts["decode"] == 4 and counter.counts["shape"] == 1
     d = counter.as_dict()
-    assert len(d) == len(Reject) == 15
+    assert len(d) == len(Reject) == 17
     assert d["rejected_decode"] == 4 and d["rejected_shape"] == 1 and d["rejected_timeout"] == 0
     assert sum(d.values()) == 5
     # 2 of the 4 decode rejects plus the single shape reject were logged
