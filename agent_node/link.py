@@ -30,7 +30,7 @@ from swarm_transport.mailbox import SAMPLE
 
 log = logging.getLogger("agent")
 MAX_EARLY = 8   # parameter pushes and verdicts kept per sender for rounds not yet begun, at most
-MAX_LATER_STARTS = 4   # first Steps (t = 0) kept of episodes beyond the next one (a paused agent rejoins at one)
+MAX_LATER_STARTS = 64  # first Steps (t = 0) kept of episodes beyond the next one (a paused agent rejoins at one)
 
 
 class Stopped(Exception):

@@ -132,14 +132,19 @@ class AgentNode:
 
         def started():
             nonlocal sent_at, tokens
-            # the newest episode begun, but a later one than ours only once ours is late (a step_timeout_s): an
-            # agent that was paused rejoins where the run is, while one forged start cannot make a healthy agent
-            # jump ahead
-            late = time.monotonic() - begun >= self.net.step_timeout_s
-            for (e, t), slot in sorted(link.steps.items(), reverse=True):
-                if (t == 0 and (e == episode or (e > episode and late))
-                        and (len(slot) == len(self.acting_for) or not self.spec.decentralized)):
-                    return next(iter(slot.values()))
+            # The env server starts every episode in turn, so the starts an agent that was paused finds waiting
+            # are consecutive from its own: it joins the newest of that chain (the episodes in between are not
+            # replayed). A start that is not part of the chain (one forged Step) counts only once ours is a
+            # step_timeout_s late.
+            starts = {e: slot for (e, t), slot in link.steps.items()
+                      if t == 0 and e >= episode and (len(slot) == len(self.acting_for) or not self.spec.decentralized)}
+            top = episode - 1
+            while top + 1 in starts:
+                top += 1
+            if top < episode and starts and time.monotonic() - begun >= self.net.step_timeout_s:
+                top = max(starts)
+            if top >= episode:
+                return next(iter(starts[top].values()))
             if time.monotonic() - sent_at >= READY_RESEND_S or link.env_tokens != tokens:
                 link.put_ready(episode, self.last_stats, digest)
                 sent_at, tokens = time.monotonic(), link.env_tokens
