@@ -394,11 +394,14 @@ class EnvServer:
             return 0
         finally:
             # written however the server ends (a failed start or barrier too), so an operator sees its counters
-            (out / "env_server.json").write_text(json.dumps({
-                "pid": os.getpid(), "episodes": self.next_episode, "missing_actions": self.missing_actions,
-                "received": dict(self.received), "wakeups": self.mailbox.blocked if self.mailbox else 0,
-                "max_payload_bytes": self.max_payload, "rejects": self.rejects.as_dict(),
-                "status": "done" if status == 0 else "failed"}, indent=2, sort_keys=True))
+            try:
+                (out / "env_server.json").write_text(json.dumps({
+                    "pid": os.getpid(), "episodes": self.next_episode, "missing_actions": self.missing_actions,
+                    "received": dict(self.received), "wakeups": self.mailbox.blocked if self.mailbox else 0,
+                    "max_payload_bytes": self.max_payload, "rejects": self.rejects.as_dict(),
+                    "status": "done" if status == 0 else "failed"}, indent=2, sort_keys=True))
+            except OSError as err:
+                log.error("could not write env_server.json: %s", err)
             for d in decls:
                 d.undeclare()
             if self.mailbox is not None:

@@ -71,3 +71,18 @@ def test_ctrl_c_stops_every_process(tmp_path):
         assert (out / "curves.png").exists()  # what ran is still plotted
     finally:
         ctx.__exit__(None, None, None)
+
+
+def test_an_env_server_that_fails_still_writes_its_counters(tmp_path):
+    # no agent host: the env server gives up after its start timeout (exit 2) and still writes env_server.json
+    out = tmp_path / "run"
+    with swarm(out, "--role", "env,topology", "--agents", "3", "--episodes", "5", "--start-timeout-s", "3",
+               "--no-supervise", *FAST) as proc:
+        assert finish(proc) == 1, launcher_log(out)
+    assert "env_server exited with status 2; stopping the swarm" in launcher_log(out)
+    report = json.loads((out / "env_server.json").read_text())
+    assert report["status"] == "failed" and report["episodes"] == 0
+    assert set(report["rejects"]) == {f"rejected_{r}" for r in ("too_large", "decode", "schema_version", "msg_type",
+                                                                  "run_id", "sender", "field", "dtype", "shape",
+                                                                  "non_finite", "stale", "future", "range",
+                                                                  "duplicate", "not_neighbour", "norm", "timeout")}
