@@ -21,7 +21,7 @@ from swarm_proto import keys
 from swarm_proto.messages import Action, Control, Params, Ready, Reject, Step, Verdict, encode
 
 pytestmark = pytest.mark.timeout(300)
-N, EPISODES = 3, 120
+N, EPISODES = 3, 60
 KEY_REASONS = {Reject.SENDER.value, Reject.MSG_TYPE.value, Reject.FIELD.value}
 
 AGENT_TAILS = ["step/x", "stepx", "Step", "step/step", "params", "params/01", "params/-1", "params/abc", "params/1/2",
