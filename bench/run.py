@@ -122,6 +122,16 @@ class Bench:
                                     n, task=a.task, episodes=first_train + train_eps, first_train=first_train,
                                     out=self.work / f"swarm_n{n}", seed=a.seed, log=self.log,
                                     extra=["--density", str(a.density)])
+        # the reference again, right after the swarm: these machines drift by up to 2x within an hour, so the
+        # iteration ratio is taken against the mean of the reference before and after the run it is compared with
+        res["inprocess_after"] = self.section(
+            f"N={n} in-process iteration again, after the distributed run (drift bracket)",
+            inprocess.training_iteration, n, task=a.task, hidden=a.hidden, seed=a.seed,
+            iterations=a.iterations or (6 if quick else (10 if n <= 10 else 4)))
+        before, after = (_g(res, k, "iteration_s", "median") for k in ("inprocess", "inprocess_after"))
+        if before == before and after == after:   # (not NaN)
+            self.log(f"N={n} reference iteration {before * 1e3:.1f} ms before the run, {after * 1e3:.1f} ms after "
+                     f"({after / before:.2f}x)")
         return res
 
     def measure_levers(self) -> dict:
@@ -290,13 +300,17 @@ def figures(r: dict) -> dict:
                       "cpu_per_agent_round_s": _g(d, "round_compute", "round_cpu_s")}
         # 3. iteration
         dist_it = _g(sw, "iteration_s", "median")
-        in_it = _g(ip, "iteration_s", "median")
+        in_before = _g(ip, "iteration_s", "median")
+        in_after = _g(d.get("inprocess_after") or {}, "iteration_s", "median")
+        in_it = (in_before + in_after) / 2 if in_after == in_after else in_before   # the drift bracket's mean
         grads = _g(ip, "gradient_steps_sum_s")
         floor_parts = {"gradient_steps_over_cores_s": grads / ncores,
                        "serial_env_steps_s": env_step * r["config"]["episode_length"],
                        "round_at_tcp_speed_s": t}
         floor = sum(floor_parts.values())
-        f["iteration"] = {"distributed_s": dist_it, "single_process_s": in_it, "floor_s": floor,
+        f["iteration"] = {"distributed_s": dist_it, "single_process_s": in_it, "single_process_before_s": in_before,
+                          "single_process_after_s": in_after, "reference_drift": ratio(in_after, in_before),
+                          "floor_s": floor,
                           "floor_parts_s": floor_parts, "ratio_vs_single_process": ratio(dist_it, in_it),
                           "ratio_vs_floor": ratio(dist_it, floor), "single_process_vs_floor": ratio(in_it, floor),
                           "gradient_steps_sum_s": grads, "distributed_parts_s": {
