@@ -121,7 +121,8 @@ class AgentNode:
         return ack
 
     def wait_for_episode(self, episode: int, timeout_s: float):
-        """Report ready for ``episode`` and wait for the newest episode >= it to start; its first Step, or None.
+        """Report ready for ``episode`` and wait for it, or the newest of a chain of later starts, to begin; its first
+        Step, or None.
 
         The report is a put: it is put again every READY_RESEND_S, and at once when a (re)started env server appears,
         until an episode starts. After a pause, episodes that went by meanwhile are not replayed."""

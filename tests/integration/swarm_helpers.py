@@ -101,6 +101,20 @@ def rows(path: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
+def survived_and_counted(out: Path, n_agents: int, episodes: int) -> dict[str, dict]:
+    """After a hostile run: every episode was played with every agent and no process logged a Python exception.
+    Returns each receiver's rejection counters (``agent_<i>``, ``env``, and ``topology`` if it wrote its file)."""
+    metrics = rows(out / "metrics.csv")
+    assert len(metrics) == episodes and all(int(r["agents_ready"]) == n_agents for r in metrics)
+    for log in (out / "logs").glob("*.log"):
+        assert "Traceback" not in log.read_text(), log.name
+    counted = {f"agent_{i}": rows(out / f"agent_{i}.csv")[-1] for i in range(n_agents)}
+    counted["env"] = json.loads((out / "env_server.json").read_text())["rejects"]
+    if (out / "topology.json").exists():
+        counted["topology"] = json.loads((out / "topology.json").read_text())["rejects"]
+    return counted
+
+
 def config(out: Path) -> dict:
     return json.loads((out / "config.json").read_text())
 

@@ -9,14 +9,12 @@ fuzzed in test_swarm_fuzz.py).
 """
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 import zenoh
 
-from swarm_helpers import FAST, config, finish, hostile_peer, launcher_log, rows, swarm, wait_for_file, wait_peers, \
-    wait_rows
+from swarm_helpers import (FAST, config, finish, hostile_peer, launcher_log, rows, survived_and_counted, swarm,
+                           wait_for_file, wait_peers, wait_rows)
 from swarm_proto import keys
 from swarm_proto.messages import Action, Control, Params, Ready, Reject, Step, Verdict, encode
 
@@ -81,12 +79,7 @@ def test_garbage_keys_under_every_inbox_are_each_counted_and_the_run_goes_on(tmp
     assert rc == 0, launcher_log(out)
     assert sum(sent.values()) == 4 * (N * len(AGENT_TAILS) + len(ENV_TAILS)) > 300
 
-    metrics = rows(out / "metrics.csv")
-    assert len(metrics) == EPISODES and all(int(r["agents_ready"]) == N for r in metrics)
-    for log in (out / "logs").glob("*.log"):
-        assert "Traceback" not in log.read_text(), log.name
-    counted = {f"agent_{i}": rows(out / f"agent_{i}.csv")[-1] for i in range(N)}
-    counted["env"] = json.loads((out / "env_server.json").read_text())["rejects"]
+    counted = survived_and_counted(out, N, EPISODES)
     for receiver, n_sent in sent.items():
         # (a timeout is a message that did not come, not one that was refused: a loaded machine may count some)
         got = {r.value: int(counted[receiver][f"rejected_{r.value}"]) for r in Reject if r is not Reject.TIMEOUT}

@@ -14,7 +14,6 @@ queries as gets. Then:
 """
 from __future__ import annotations
 
-import json
 import string
 import threading
 import time
@@ -24,8 +23,8 @@ import numpy as np
 import pytest
 import zenoh
 
-from swarm_helpers import (FAST, config, finish, hostile_peer, launcher_log, rows, swarm, wait_for_file, wait_peers,
-                           wait_rows)
+from swarm_helpers import (FAST, config, finish, hostile_peer, launcher_log, rows, survived_and_counted, swarm,
+                           wait_for_file, wait_peers, wait_rows)
 from swarm_proto import keys
 from swarm_proto.messages import (Action, Control, Params, ProtocolError, Ready, Reject, Step, Verdict, check_index,
                                   decode, encode)
@@ -186,13 +185,8 @@ def test_thousands_of_mutants_on_every_key_are_each_counted_and_the_run_goes_on(
     assert answers["ok"] == 0, "a mutant got an ok answer"
     assert answers["err"] == sent["gets"], answers
 
-    metrics = rows(out / "metrics.csv")
-    assert len(metrics) == EPISODES and all(int(r["agents_ready"]) == N for r in metrics)
-    for log in (out / "logs").glob("*.log"):
-        assert "Traceback" not in log.read_text(), log.name
-    counted = {f"agent_{i}": rows(out / f"agent_{i}.csv")[-1] for i in range(N)}
-    counted["env"] = json.loads((out / "env_server.json").read_text())["rejects"]
-    counted["topology"] = json.loads((out / "topology.json").read_text())["rejects"]
+    counted = survived_and_counted(out, N, EPISODES)
+    assert "topology" in counted
     for receiver, reasons in expected.items():
         got = {reason: int(counted[receiver][f"rejected_{reason}"]) for reason in DECODE_REASONS}
         assert got == reasons, receiver
