@@ -48,6 +48,9 @@ class LearnerConfig:
         "help": "how many of the latest episodes of the replay buffer a checkpoint keeps"})
     max_param_norm: float = field(default=1e4, metadata={
         "help": "a neighbour's parameter group with a larger norm is rejected (reason 'norm'): a failed link"})
+    max_param_distance: float = field(default=0.0, metadata={
+        "help": "> 0: a neighbour's parameter group farther from our own than this many times our own norm, "
+                "||x_j - x_i|| > d max(||x_i||, 1), is rejected (reason 'far'): a failed link"})
     robust_clip: float = field(default=0.0, metadata={
         "help": "> 0: self-centred clipping x_i + Σ w clip(x_j - x_i, τ) for untrusted neighbours"})
     digest_size: int = field(default=256, metadata={"help": "length of the parameter sketch sent to the monitor"})
@@ -77,6 +80,8 @@ class LearnerConfig:
             raise ValueError("need 0 < lambda_max < inf and log_lambda_init <= log(lambda_max)")
         if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:
             raise ValueError("need 0 < gamma < 1 and 0 <= tau <= 1")
+        if not (0 <= self.max_param_distance < float("inf") and 0 <= self.robust_clip < float("inf")):
+            raise ValueError("need 0 <= max_param_distance < inf and 0 <= robust_clip < inf")
 
 
 def discounted_threshold(b_bar: float, gamma: float, episode_length: int) -> float:

@@ -41,9 +41,11 @@ class RoundReport:
 
 
 def check_params(params: Params, round_k: int, shapes: dict[str, tuple], max_norm: float,
-                 lambda_max: float = float("inf")) -> dict[str, np.ndarray]:
+                 lambda_max: float = float("inf"), own: dict[str, np.ndarray] | None = None,
+                 max_distance: float = 0.0) -> dict[str, np.ndarray]:
     """A neighbour's round-k parameters: the right round, groups, shapes, dtype, a sane norm and λ in
-    [0, λ_max] (the set Γ_λ projects onto: no honest agent holds another λ), or ProtocolError."""
+    [0, λ_max] (the set Γ_λ projects onto: no honest agent holds another λ), or ProtocolError. With
+    ``max_distance`` d > 0, each group must also lie within d max(‖x_i‖, 1) of our own x_i (``own``)."""
     if params.round != round_k:
         raise ProtocolError(Reject.STALE if params.round < round_k else Reject.FIELD, f"round {params.round}")
     if set(params.tensors) != set(shapes):
@@ -57,7 +59,30 @@ def check_params(params: Params, round_k: int, shapes: dict[str, tuple], max_nor
         norm = float(np.linalg.norm(arr))
         if norm > max_norm:
             raise ProtocolError(Reject.NORM, f"{name} has norm {norm:.3g} > {max_norm:g}")
+    if max_distance > 0 and own is not None:
+        for name, arr in params.tensors.items():
+            mine = own[name]
+            bound = max_distance * max(float(np.linalg.norm(mine)), 1.0)
+            dist = float(np.linalg.norm(arr - mine))
+            if dist > bound:
+                raise ProtocolError(Reject.FAR, f"{name} is {dist:.3g} from ours (> {bound:.3g})")
     return params.tensors
+
+
+def poisoned(own: dict[str, np.ndarray], lambda_max: float, scale: float,
+             rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """What a compromised agent serves, within every check a receiver makes by default (red-team fault injection,
+    ``--poison-agents``): λ = λ_max, the edge of Γ_λ, and every other group x moved to x + scale max(‖x‖, 1) u,
+    u a random unit direction."""
+    out = {}
+    for name, x in own.items():
+        if name == "lambda":
+            out[name] = np.full_like(x, lambda_max)
+            continue
+        u = rng.standard_normal(x.shape)
+        u *= scale * max(float(np.linalg.norm(x)), 1.0) / float(np.linalg.norm(u))
+        out[name] = (x + u).astype(x.dtype)
+    return out
 
 
 class ParameterExchange:
@@ -65,11 +90,13 @@ class ParameterExchange:
                  self_weight: float, own: dict[str, np.ndarray], shapes: dict[str, tuple], max_norm: float,
                  symmetric: bool, lambda_max: float = float("inf"), alive: set[int], rejects: RejectCounter,
                  send_params: Callable[[list[int], bytes], None], send_verdict: Callable[[int, int, bool], None],
-                 dropped_in_transport: Callable[[int], bool] = lambda j: False):
+                 dropped_in_transport: Callable[[int], bool] = lambda j: False, max_distance: float = 0.0,
+                 serve: dict[str, np.ndarray] | None = None):
         self.round, self.agent, self.rid = round_k, agent, run_id
         self.neighbours, self.weights, self.self_weight = list(neighbours), dict(weights), self_weight
         self.own, self.shapes, self.max_norm, self.symmetric = own, shapes, max_norm, symmetric
-        self.lambda_max = lambda_max
+        self.lambda_max, self.max_distance = lambda_max, max_distance
+        self.serve = own if serve is None else serve   # what we push: our own vectors, unless red-team poisoned
         self.rejects = rejects
         self._send_params, self._send_verdict, self._dropped = send_params, send_verdict, dropped_in_transport
         # a neighbour known to be gone is a failed link at once (it mixes nothing this round either)
@@ -85,7 +112,7 @@ class ParameterExchange:
         if not self.pending:
             return
         self.report.sent_to = sorted(self.pending)
-        self._send_params(self.report.sent_to, encode(Params(round=self.round, tensors=self.own), self.rid, self.agent))
+        self._send_params(self.report.sent_to, encode(Params(round=self.round, tensors=self.serve), self.rid, self.agent))
 
     # --- arrivals --------------------------------------------------------------------------------------
     def offer(self, sender: int, params: Params) -> None:
@@ -94,7 +121,8 @@ class ParameterExchange:
             raise ProtocolError(Reject.NOT_NEIGHBOUR, f"agent {sender} in round {self.round}")
         if sender in self.received or sender in self.told:
             raise ProtocolError(Reject.DUPLICATE, f"parameters of round {self.round} from {sender}")
-        tensors = check_params(params, self.round, self.shapes, self.max_norm, self.lambda_max)
+        tensors = check_params(params, self.round, self.shapes, self.max_norm, self.lambda_max, self.own,
+                               self.max_distance)
         self.pending.discard(sender)
         if self._dropped(sender):
             self.report.dropped_in_transport += 1

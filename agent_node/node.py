@@ -26,7 +26,7 @@ from agent_node.algorithms import algo
 from agent_node.config import LearnerConfig
 from agent_node.consensus import Sketch
 from agent_node.csvlog import CsvLog
-from agent_node.exchange import ParameterExchange, RoundReport
+from agent_node.exchange import ParameterExchange, RoundReport, poisoned
 from agent_node.factory import TaskMismatch, make_learner
 from agent_node.link import EXIT_UNRECOVERABLE, AgentLink, Stopped, Unrecoverable
 from agent_node.replay import EpisodeReplay
@@ -217,6 +217,13 @@ class AgentNode:
         p = self.net.transport_loss
         return p > 0 and np.random.default_rng([self.run.seed, round_k, self.agent, j, 77]).random() < p
 
+    def _poisoned(self, own: dict[str, np.ndarray], round_k: int) -> dict[str, np.ndarray] | None:
+        """Red-team fault injection (``poison_agents``): what this agent serves in round k, if it plays compromised."""
+        if self.agent not in self.net.poison_agents:
+            return None
+        return poisoned(own, self.lambda_max, self.net.poison_scale,
+                        np.random.default_rng([self.run.seed, round_k, self.agent, 911]))
+
     def consensus_round(self, round_k: int) -> RoundReport:
         """Round k: push our (ω^r, ω^c, θ, λ) to the round-k neighbours, collect theirs, mix with weights (52); a
         failed link's weight goes to self (``exchange``)."""
@@ -229,12 +236,14 @@ class AgentNode:
             nbrs = list(topo.neighbours)
             weights = {j: float(w) for j, w in zip(nbrs, topo.weights)}
             self_w = topo.self_weight
+        own = self.learner.consensus_vectors()
         ex = ParameterExchange(
             round_k=round_k, agent=self.agent, run_id=self.rid, neighbours=nbrs, weights=weights, self_weight=self_w,
-            own=self.learner.consensus_vectors(), shapes=self.shapes["vectors"], max_norm=self.cfg.max_param_norm,
+            own=own, shapes=self.shapes["vectors"], max_norm=self.cfg.max_param_norm,
             symmetric=self.net.symmetric_links, lambda_max=self.lambda_max, alive=link.alive_agents, rejects=self.rejects,
             send_params=link.put_params, send_verdict=link.put_verdict,
-            dropped_in_transport=lambda j: self._dropped_in_transport(j, round_k))
+            dropped_in_transport=lambda j: self._dropped_in_transport(j, round_k),
+            max_distance=self.cfg.max_param_distance, serve=self._poisoned(own, round_k))
         ex.start()
         link.begin_round(ex)
         try:

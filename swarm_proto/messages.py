@@ -52,6 +52,7 @@ class Reject(str, enum.Enum):
     DUPLICATE = "duplicate"            # already received for this step or round
     NOT_NEIGHBOUR = "not_neighbour"    # parameters pushed by an agent that is not a round-k neighbour
     NORM = "norm"                      # parameters with an absurd norm (treated as a failed link)
+    FAR = "far"                        # parameters too far from the receiver's own (--max-param-distance)
     TIMEOUT = "timeout"                # an awaited message did not come in time (counted, not a decode error)
 
 

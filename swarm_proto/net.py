@@ -41,6 +41,12 @@ class NetConfig:
         "help": "use a link only if both ends got each other's parameters (keeps the network average)"})
     transport_loss: float = field(default=0.0, metadata={
         "help": "fault injection: an agent discards each neighbour's parameters with this probability"})
+    poison_agents: tuple[int, ...] = field(default=(), metadata={
+        "help": "red-team fault injection: these agents serve poisoned parameters to their neighbours in every round "
+                "(λ = λ_max, every other group pushed --poison-scale times its own norm away in a random direction), "
+                "while they act, learn and mix honestly themselves; to measure --robust-clip and --max-param-distance"})
+    poison_scale: float = field(default=10.0, metadata={
+        "help": "how far a poisoning agent pushes each served group: ||x' - x|| = scale * ||x||"})
     start_timeout_s: float = field(default=120.0, metadata={
         "help": "how long a node waits for its peers at start-up and between episodes before giving up"})
 
@@ -49,6 +55,8 @@ class NetConfig:
         if self.round_timeout_s >= lease_s or self.topology_timeout_s >= lease_s:
             raise ValueError(f"round_timeout_s ({self.round_timeout_s}) and topology_timeout_s "
                              f"({self.topology_timeout_s}) must be below the lease ({lease_s} s)")
+        if any(i < 0 for i in self.poison_agents) or not 0 <= self.poison_scale < float("inf"):
+            raise ValueError("poison_agents must be agent indices and 0 <= poison_scale < inf")
         for f in dataclasses.fields(self):
             if f.name.endswith("_timeout_s") and getattr(self, f.name) <= 0:
                 raise ValueError(f"{f.name} must be > 0")

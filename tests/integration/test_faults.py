@@ -87,7 +87,10 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     m = re.search(r"resumed from .* \(episode (\d+), λ ([\d.]+), α ([\d.]+)\)", log1)
     assert m, log1[-2000:]
     resumed = int(m.group(1))
-    assert killed_at - every <= resumed <= killed_at   # a checkpoint no older than K episodes
+    # a checkpoint no older than K episodes; the fault's episode is the launcher's count of metrics rows, which an
+    # agent can be one episode ahead of: it writes the checkpoint of episode e when it ends e, before the env server
+    # has the last ready report of e and writes its row
+    assert killed_at - every <= resumed <= killed_at + 1
     at_checkpoint = next(r for r in agent1 if int(r["episode"]) == resumed - 1)
     assert float(m.group(2)) == pytest.approx(float(at_checkpoint["lambda"]), abs=1e-4)
     assert float(m.group(3)) == pytest.approx(float(at_checkpoint["alpha"]), abs=1e-4)

@@ -85,4 +85,5 @@ def test_an_env_server_that_fails_still_writes_its_counters(tmp_path):
     assert set(report["rejects"]) == {f"rejected_{r}" for r in ("too_large", "decode", "schema_version", "msg_type",
                                                                   "run_id", "sender", "field", "dtype", "shape",
                                                                   "non_finite", "stale", "future", "range",
-                                                                  "duplicate", "not_neighbour", "norm", "timeout")}
+                                                                  "duplicate", "not_neighbour", "norm", "far",
+                                                                  "timeout")}

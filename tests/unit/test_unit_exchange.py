@@ -3,7 +3,7 @@ the pushes and verdicts it sends, and the mix it makes, against numbers worked o
 import numpy as np
 import pytest
 
-from agent_node.exchange import ParameterExchange, check_params
+from agent_node.exchange import ParameterExchange, check_params, poisoned
 from agent_node.node import AgentNode
 from swarm_proto.messages import Ack, Params, ProtocolError, Reject, RejectCounter, decode
 
@@ -44,6 +44,35 @@ def test_bad_parameters_are_rejected_with_a_reason(bad, reason):
     with pytest.raises(ProtocolError) as err:
         check_params(bad, 5, SHAPES, 100.0)
     assert err.value.reason is reason
+
+
+@pytest.mark.parametrize("actor, critic, ok", [
+    (np.full(4, 3.0, np.float32), np.ones(3, np.float32), True),     # ‖(2,2,2,2)‖ = 4 <= 2 · ‖(1,1,1,1)‖ = 4
+    (np.full(4, 3.01, np.float32), np.ones(3, np.float32), False),   # 4.02 > 4
+    (np.ones(4, np.float32), np.full(3, 3.01, np.float32), False),   # ‖(2.01,2.01,2.01)‖ = 2.01 √3 > 2 √3
+    (np.ones(4, np.float32), np.full(3, 2.99, np.float32), True),    # 1.99 √3 <= 2 · ‖(1,1,1)‖ = 2 √3
+])
+def test_parameters_far_from_our_own_are_rejected(actor, critic, ok):
+    # d = 2: each group must lie within 2 max(‖x_i‖, 1) of ours; our actor (1,1,1,1) has norm 2, critic (1,1,1) √3
+    own = {"actor": np.ones(4, np.float32), "critic_r": np.ones(3, np.float32)}
+    p = params(actor=actor, critic=critic)
+    if ok:
+        assert set(check_params(p, 5, SHAPES, 100.0, own=own, max_distance=2.0)) == {"actor", "critic_r"}
+        assert set(check_params(p, 5, SHAPES, 100.0, own=own, max_distance=0.0)) == {"actor", "critic_r"}
+    else:
+        with pytest.raises(ProtocolError) as err:
+            check_params(p, 5, SHAPES, 100.0, own=own, max_distance=2.0)
+        assert err.value.reason is Reject.FAR
+        check_params(p, 5, SHAPES, 100.0, own=own)      # off by default: accepted
+
+
+def test_a_small_own_norm_still_leaves_room():
+    # ‖x_i‖ = 0: the bound is d · 1, so a neighbour at distance 1.5 passes with d = 2 and fails with d = 1
+    own = {"actor": np.zeros(4, np.float32), "critic_r": np.zeros(3, np.float32)}
+    p = params(actor=np.full(4, 0.75, np.float32), critic=np.zeros(3, np.float32))
+    check_params(p, 5, SHAPES, 100.0, own=own, max_distance=2.0)
+    with pytest.raises(ProtocolError, match="far"):
+        check_params(p, 5, SHAPES, 100.0, own=own, max_distance=1.0)
 
 
 class Wire:
@@ -163,3 +192,19 @@ def test_the_dual_step_stops_at_lambda_max():
     for _ in range(5):   # cost far above b̄ = -100 and a large dual step push λ up; Γ_λ holds it at λ_max = 2
         lr.update(batch)
     assert lr.lam == pytest.approx(2.0, rel=1e-6)
+
+
+def test_a_poisoning_agent_serves_lambda_max_and_groups_moved_by_scale_times_their_norm():
+    own = {"actor": np.array([3.0, 4.0], np.float32), "critic_r": np.zeros(3, np.float32),
+           "lambda": np.array([1.65], np.float32)}
+    served = poisoned(own, lambda_max=100.0, scale=10.0, rng=np.random.default_rng(0))
+    assert served["lambda"].tolist() == [100.0]                       # the edge of [0, λ_max]: passes `range`
+    assert np.linalg.norm(served["actor"] - own["actor"]) == pytest.approx(50.0, rel=1e-5)   # 10 · ‖(3, 4)‖
+    assert np.linalg.norm(served["critic_r"]) == pytest.approx(10.0, rel=1e-5)               # 10 · max(0, 1)
+    assert all(served[k].dtype == np.float32 for k in own)
+    assert own["actor"].tolist() == [3.0, 4.0]                        # its own vectors are left alone
+    # every default check passes (λ_max 100, norm cap 1e4); --max-param-distance 5 catches both moved groups
+    shapes = {k: v.shape for k, v in own.items()}
+    check_params(Params(round=5, tensors=served), 5, shapes, 1e4, lambda_max=100.0)
+    with pytest.raises(ProtocolError, match="far"):
+        check_params(Params(round=5, tensors=served), 5, shapes, 1e4, lambda_max=100.0, own=own, max_distance=5.0)

@@ -414,7 +414,7 @@ def test_reject_counter_counts_and_logs_only_the_first_few(caplog):
     assert counter.total() == 5
     assert counter.counts["decode"] == 4 and counter.counts["shape"] == 1
     d = counter.as_dict()
-    assert len(d) == len(Reject) == 17
+    assert len(d) == len(Reject) == 18
     assert d["rejected_decode"] == 4 and d["rejected_shape"] == 1 and d["rejected_timeout"] == 0
     assert sum(d.values()) == 5
     # 2 of the 4 decode rejects plus the single shape reject were logged
