@@ -33,6 +33,7 @@ class RoundReport:
     neighbours: list = field(default_factory=list)
     sent_to: list = field(default_factory=list)
     received_from: list = field(default_factory=list)
+    arrived: list = field(default_factory=list)     # whose parameters came (before links the peer dropped went)
     missing: list = field(default_factory=list)
     self_weight: float = 1.0
     seconds: float = 0.0
@@ -139,6 +140,7 @@ class ParameterExchange:
     def finish(self, clip: float = 0.0) -> tuple[dict[str, np.ndarray], RoundReport]:
         """The mixed vectors and the report. With symmetric links a link whose other end did not confirm is dropped
         here, both ways."""
+        self.report.arrived = sorted(self.received)
         if self.symmetric:
             for j in list(self.received):
                 if self.verdicts.get(j) is not True:   # it did not get ours, or never said: drop both ways

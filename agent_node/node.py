@@ -35,6 +35,7 @@ from swarm_proto.config import RunConfig, read_section, settings_differences, sh
 from swarm_proto.messages import Ack, Neighbours, ProtocolError, Reject, RejectCounter, check_index, decode
 from swarm_proto.net import Deadline, NetConfig
 from swarm_transport import exit_process, open_session
+from swarm_transport.stats import StatsPublisher
 
 log = logging.getLogger("agent")
 OVERTAKEN = object()    # a later episode started while we waited for a step of this one
@@ -72,6 +73,7 @@ class AgentNode:
         self._sketch: Sketch | None = None
         self._vectors_now: dict[str, np.ndarray] | None = None   # the consensus vectors as the last round left them
         self._cpu_end = 0.0
+        self.last_report = RoundReport()   # the last round's links, for the monitor
 
     # --- queries we make ---------------------------------------------------------------------------------
     def ask(self, selector: str, tag_key, decode_reply, timeout_s: float, per_try_s: float | None = None):
@@ -410,6 +412,7 @@ class AgentNode:
         stats = self.train(transitions)
         c2, t2 = time.process_time(), time.monotonic()
         report = self.consensus_round(episode) if self.spec.decentralized else RoundReport(seconds=0.0)
+        self.last_report = report
         c3 = time.process_time()
         cpu = {"cpu_play_s": c1 - c0, "cpu_train_s": c2 - c1, "cpu_round_s": c3 - c2,
                "cpu_between_s": c0 - self._cpu_end}   # ready report, the wait for the next episode, the CSV row
@@ -434,6 +437,7 @@ class AgentNode:
         torch.set_num_threads(1)
         session = open_session(self.net, name=self.name, agent=self.agent if self.agent >= 0 else None)
         log_file = None
+        monitor = None
         try:
             self.link = link = AgentLink(session, run_id=self.rid, n_agents=self.run.n_agents, agent=self.agent,
                                          acting_for=self.acting_for, decentralized=self.spec.decentralized,
@@ -455,6 +459,8 @@ class AgentNode:
             link.skipped_answers = self.counters["rounds_skipped_answers"]   # a resumed agent's count goes on
             link.announce()
             log_file = CsvLog(self.out / f"{self.name}.csv")
+            if self.agent >= 0:   # the central learner's view is the env server's
+                monitor = StatsPublisher(session, keys.monitor(self.rid, "agent", self.agent), self.rid, self.agent)
             episode = link.current_episode = ack.episode
             while episode < self.run.episodes:
                 first = self.wait_for_episode(episode, self.net.barrier_timeout_s + self.net.start_timeout_s)
@@ -464,7 +470,12 @@ class AgentNode:
                 for key in [k for k in link.steps if k[0] < episode]:
                     del link.steps[key]
                 link.release_skipped_rounds(episode)   # joining later (restarted, paused): rounds before are not ours
-                log_file.write(self.iterate(episode, first))
+                row = self.iterate(episode, first)
+                log_file.write(row)
+                if monitor is not None:
+                    r = self.last_report
+                    monitor.put(episode, row, neighbours=r.neighbours, arrived=r.arrived,
+                                received_from=r.received_from, sent_to=r.sent_to)
                 episode += 1
                 if self.cfg.checkpoint_every and episode % self.cfg.checkpoint_every == 0:
                     self.save_checkpoint(episode)
@@ -483,6 +494,8 @@ class AgentNode:
             log.error("%s giving up: %s", self.name, why)
             return EXIT_UNRECOVERABLE if isinstance(why, Unrecoverable) else 2
         finally:
+            if monitor is not None:
+                monitor.close()
             if self.link is not None:
                 self.link.close()
             session.close()

@@ -36,6 +36,7 @@ from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Re
 from swarm_proto.net import Deadline, NetConfig
 from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session
 from swarm_transport.mailbox import SAMPLE
+from swarm_transport.stats import StatsPublisher
 
 log = logging.getLogger("env")
 # Per-step messages may be dropped when one agent's link is congested: the step clock must never wait on a frozen
@@ -353,6 +354,8 @@ class EnvServer:
             decls.append(self.session.liveliness().declare_subscriber(keys.alive_agents(rid),
                                                                        self.mailbox.callback("alive"), history=True))
             decls.append(self.session.liveliness().declare_token(keys.alive(rid, "env")))
+            monitor = StatsPublisher(self.session, keys.monitor(rid, "env"), rid, "env")
+            decls.append(monitor)
             log.info("env server up (pid %d) on %s: task %s, N=%d, obs %d, act %d", os.getpid(), self.net.rendezvous,
                      self.run.task, self.run.n_agents, self.obs_dim, self.act_dim)
             metrics_path = out / "metrics.csv"
@@ -381,6 +384,7 @@ class EnvServer:
                         writer.writeheader()
                     writer.writerow(row)
                     fh.flush()
+                    monitor.put(episode, {**row, **self.rejects.as_dict()})
                     if not reports:
                         log.error("no agent reported ready after episode %d", episode)
                         return 2

@@ -16,6 +16,8 @@ Grammar (``<run>`` is the run id, ``<i>``/``<j>`` agent indices, ``<k>`` a conse
     dpdac/<run>/topology/round/<k>/agent/<i>  queryable           Neighbours of i in round k and Metropolis weights (52)
     dpdac/<run>/topology/control              env -> topology     Control: "stop"
     dpdac/<run>/alive/<role>[/<i>]            liveliness tokens   role in {env, topology, agent}
+    dpdac/<run>/monitor/<role>[/<i>]          process -> monitor  Stats: the figures of the episode just logged (env,
+                                              agent i) or the topology service's counters; no parameters
 
 Everything addressed to a process lies under one key expression of its own (``agent_inbox``, ``env_inbox``), so
 it receives all of it through one subscriber (``swarm_transport.Mailbox``).
@@ -111,8 +113,31 @@ def alive(run_id: str, role: str, index: int | None = None) -> str:
     return key if index is None else f"{key}/{index}"
 
 
+def alive_all(run_id: str) -> str:
+    return f"{_base(run_id)}/alive/**"
+
+
 def alive_agents(run_id: str) -> str:
     return f"{_base(run_id)}/alive/agent/*"
+
+
+def monitor(run_id: str, role: str, index: int | None = None) -> str:
+    """Where a process puts its statistics for the live monitor: role env, topology or agent (with its index)."""
+    key = f"{_base(run_id)}/monitor/{role}"
+    return key if index is None else f"{key}/{index}"
+
+
+def monitor_all(run_id: str) -> str:
+    """What the monitor subscribes to (and nothing else of the run but liveliness)."""
+    return f"{_base(run_id)}/monitor/**"
+
+
+def parse_monitor_key(run_id: str, key: str) -> tuple[str, int | None]:
+    """(role, index) of a monitor key: ("env", None), ("topology", None) or ("agent", i); ValueError otherwise."""
+    m = re.fullmatch(re.escape(_base(run_id)) + rf"/monitor/(?:(env|topology)|agent/({_INDEX.pattern}))", key)
+    if not m:
+        raise ValueError(f"not a monitor key: {key!r}")
+    return ("agent", int(m.group(2))) if m.group(2) is not None else (m.group(1), None)
 
 
 def parse_agent_key(run_id: str, key: str, leaf: str) -> int:

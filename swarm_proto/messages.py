@@ -193,7 +193,28 @@ class Control:
     episode: int
 
 
-MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Action, Ready, Ack, Params, Neighbours, Verdict, Control)}
+@dataclass(frozen=True)
+class Stats:
+    """A process -> whoever listens on its monitor key (the live monitor, ``python -m monitor``), once per episode:
+    figures it has already computed (an agent's CSV row, the env server's metrics row) and no parameters.
+    ``values``: the numeric columns; ``neighbours``, ``arrived``, ``received_from``, ``sent_to``: an agent's round-k
+    links (whose parameters arrived, and which of those it mixed after the verdicts; empty for the other roles);
+    ``host`` and ``pid`` name the process. Put with DROP congestion control, and only while a subscriber matches."""
+
+    TYPE: ClassVar[str] = "stats"
+    FIELDS: ClassVar[dict] = {"episode": INT, "values": FLOAT_DICT, "neighbours": INT_LIST, "arrived": INT_LIST,
+                              "received_from": INT_LIST, "sent_to": INT_LIST, "host": STR, "pid": INT}
+    episode: int
+    values: dict
+    neighbours: list
+    arrived: list
+    received_from: list
+    sent_to: list
+    host: str
+    pid: int
+
+
+MESSAGE_TYPES = {cls.TYPE: cls for cls in (Step, Action, Ready, Ack, Params, Neighbours, Verdict, Control, Stats)}
 
 
 # --- encoding ------------------------------------------------------------------------------------------------
@@ -579,7 +600,7 @@ def check_index(value: int, upper: int, name: str) -> None:
 
 __all__ = [
     "SCHEMA_VERSION", "MAX_MESSAGE_BYTES", "Reject", "ProtocolError", "RejectCounter", "Step",
-    "Action", "Ready", "Ack", "Params", "Neighbours", "Verdict", "Control", "MESSAGE_TYPES", "encode", "decode",
+    "Action", "Ready", "Ack", "Params", "Neighbours", "Verdict", "Control", "Stats", "MESSAGE_TYPES", "encode", "decode",
     "decode_any_sender", "packed_array", "step_frames", "FRAME_MAGIC",
     "check_finite", "check_shape", "check_index",
 ]

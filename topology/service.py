@@ -9,6 +9,7 @@ import json
 import logging
 import os
 import signal
+import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,9 +21,11 @@ from swarm_proto.config import RunConfig, read_section
 from swarm_proto.messages import Control, Neighbours, ProtocolError, Reject, RejectCounter, decode, encode
 from swarm_proto.net import NetConfig
 from swarm_transport import Inbox, exit_process, open_session
+from swarm_transport.stats import StatsPublisher
 from topology.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
 
 log = logging.getLogger("topology")
+MONITOR_EVERY_S = 2.0   # how often the service's counters go to the monitor key (it has no episodes of its own)
 
 
 @dataclass
@@ -65,12 +68,19 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
     session = open_session(net, name="topology")
     decls = []
     answered = 0
+    latest_round = -1
+    told_at = 0.0
     try:
         decls.append(session.declare_queryable(keys.topology_all(run.run_id), inbox.callback("query")))
         decls.append(session.declare_subscriber(keys.topology_control(run.run_id), inbox.callback("control")))
         decls.append(session.liveliness().declare_token(keys.alive(run.run_id, "topology")))
+        monitor = StatsPublisher(session, keys.monitor(run.run_id, "topology"), run.run_id, "topology")
+        decls.append(monitor)
         log.info("topology service up (pid %d): %s graph, density %.2f, N=%d", os.getpid(), topo.graph, topo.density, run.n_agents)
         while not stopping:
+            if time.monotonic() - told_at >= MONITOR_EVERY_S:
+                told_at = time.monotonic()
+                monitor.put(max(latest_round, 0), {"answered": answered, **rejects.as_dict()})
             item = inbox.get(0.5)
             if item is None:
                 continue
@@ -100,6 +110,7 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
             query.reply(str(query.key_expr), encode(reply, run.run_id, "topology"))
             query.drop()  # sends the final reply now, not when the object happens to be collected
             answered += 1
+            latest_round = max(latest_round, round_k)
     finally:
         for d in decls:
             d.undeclare()

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from swarm_proto import messages as m
 from swarm_proto.messages import (MAX_MESSAGE_BYTES, MESSAGE_TYPES, SCHEMA_VERSION, Ack, Action, Control, Neighbours,
-                                  Params, ProtocolError, Ready, Reject, RejectCounter, Step, Verdict, check_index,
+                                  Params, ProtocolError, Ready, Reject, RejectCounter, Stats, Step, Verdict, check_index,
                                   check_shape, decode, decode_any_sender, encode)
 
 RUN = "run-1"
@@ -32,6 +32,8 @@ def _samples():
                                   self_weight=1 / 3), "topology"),
         "verdict": (Verdict(round=9, got=True), 2),
         "control": (Control(command="stop", episode=300), "env"),
+        "stats": (Stats(episode=4, values={"lambda": 1.5, "return": -3.25}, neighbours=[0, 2], arrived=[2],
+                        received_from=[2], sent_to=[0, 2], host="h1", pid=1234), 1),
     }
 
 
@@ -74,7 +76,8 @@ def _reason(payload, expect, src="env"):
 
 # --- round trips -------------------------------------------------------------------------------------------
 def test_message_types_registry():
-    assert set(MESSAGE_TYPES) == {"step", "action", "ready", "ack", "params", "neighbours", "verdict", "control"}
+    assert set(MESSAGE_TYPES) == {"step", "action", "ready", "ack", "params", "neighbours", "verdict", "control",
+                                  "stats"}
     assert set(SAMPLES) == set(MESSAGE_TYPES)
 
 

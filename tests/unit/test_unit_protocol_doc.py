@@ -48,6 +48,8 @@ WIRE_KEYS = {
     "spec": keys.env_spec("R"), "topology round": keys.topology_round("R", 7, 3),
     "topology control": keys.topology_control("R"), "alive env": keys.alive("R", "env"),
     "alive topology": keys.alive("R", "topology"), "alive agent": keys.alive("R", "agent", 3),
+    "monitor env": keys.monitor("R", "env"), "monitor topology": keys.monitor("R", "topology"),
+    "monitor agent": keys.monitor("R", "agent", 3),
 }
 
 
