@@ -39,6 +39,7 @@ from env_server.server import EnvConfig, count_rows  # noqa: E402
 from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
 from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
+from monitor.child import MonitorChild, claim_port, http_port  # noqa: E402
 from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
 from swarm_proto.net import NetConfig  # noqa: E402
 from topology.service import TopologyConfig  # noqa: E402
@@ -138,6 +139,8 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
                        help="do not restart processes that die unplanned: the first death fails the run "
                             "(the same as --max-restarts 0)")
     group.add_argument("--quiet", action="store_true", help="print only the summary")
+    group.add_argument("--monitor", type=http_port, default=None, metavar="PORT",
+                       help="serve a live monitor of the run at http://127.0.0.1:PORT/ (0: any free port)")
     args = parser.parse_args(argv)
     if args.no_supervise:
         args.max_restarts = 0
@@ -181,6 +184,8 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
         args.faults += random_schedule(args.random_faults, run.episodes, run.n_agents, run.seed)
         if args.faults and not spec.decentralized:
             raise ValueError("process faults need agent processes; the central baselines run one learner")
+        if args.monitor is not None:
+            args.monitor = claim_port(args.monitor)
         out = Path(run.out_dir)
         if args.resume is None and "env" in args.roles and (out / "metrics.csv").exists():
             raise ValueError(f"{out} already holds a run: continue it with --resume {out}, or choose another --out")
@@ -413,6 +418,10 @@ def main(argv: list[str] | None = None) -> int:
              run.n_agents, run.task, run.episodes, out, " (resumed)" if run.resume else "")
     started = time.monotonic()
     swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized)
+    monitor = None
+    if args.monitor is not None:
+        monitor = MonitorChild(out, run.run_id, sections["net"], args.monitor, swarm.env, str(ROOT))
+        log.info("monitor: %s", monitor.url)
     faults_log = FaultLog(out)
     injector = FaultInjector(swarm, args.faults, faults_log)
     supervisor = Supervisor(swarm, faults_log, args.max_restarts, args.restart_backoff_s, args.restart_backoff_max_s)
@@ -447,6 +456,8 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if injector.pending or injector.timers:
                 injector.poll(count_rows(metrics))
+            if monitor is not None:
+                monitor.check()
             if has_env and not args.quiet and time.monotonic() - last_print > 5.0:
                 line = progress_line(metrics, run.episodes, started)
                 if line:
@@ -458,6 +469,8 @@ def main(argv: list[str] | None = None) -> int:
         status = 130
     finally:
         swarm.stop()
+        if monitor is not None:
+            monitor.stop()
         board.close()
     if status == 0:
         bad = swarm.failed()
