@@ -1,0 +1,104 @@
+"""The live monitor against a real run (real OS processes, real Zenoh on loopback, free ports): what it serves for
+each episode is what metrics.csv and agent_<i>.csv say, it sees a SIGKILLed agent dead within a second, and bad
+flags are one-line errors."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from monitor_helpers import assert_rows_equal, by_episode, env_points, free_port, get_json, read_events, wait_state
+from swarm_helpers import FAST, LAUNCHER, ROOT, launcher_log, swarm
+
+N = 3
+SHOWN = 6   # episodes the monitor must have served before the comparison
+LISTS = ("neighbours", "received_from", "sent_to", "missing")
+
+
+@pytest.mark.timeout(240)
+def test_monitor_serves_the_csv_rows_and_shows_a_killed_agent_dead_within_a_second(tmp_path):
+    out = tmp_path / "run"
+    port = free_port()
+    base = f"http://127.0.0.1:{port}"
+    # long enough that the run is still going when the agent is killed; the test stops it
+    with swarm(out, "--agents", str(N), "--episodes", "400", *FAST, "--monitor", str(port),
+               "--restart-backoff-s", "60", timeout_s=200) as proc:
+        state = wait_state(base, lambda s: env_points(s) >= SHOWN and all(
+            len(s["series"].get(f"agent_{i}", {}).get("episode", [])) >= SHOWN for i in range(N)),
+            proc, 150, f"{SHOWN} episodes on the monitor")
+        assert f"monitor: {base}/" in launcher_log(out)
+        assert state["run"]["n_agents"] == N and state["run"]["threshold"] == 2.0   # formation's b̄
+        procs = {p["name"]: p for p in state["processes"]}
+        pids = json.loads((out / "pids.json").read_text())
+        for name in ("env_server", "topology", *(f"agent_{i}" for i in range(N))):
+            assert procs[name]["alive"] is True and procs[name]["pid"] == pids[name], name
+            assert procs[name]["host"] == socket.gethostname() and procs[name]["rss_mb"] > 10, name
+        assert procs["agent_0"]["cpu_s"] > 0 and state["rejected"] == {}
+
+        # every episode the monitor served equals the CSV row of that episode, and none is missing
+        served = get_json(base, "/api/rows/env_server")
+        assert [r["episode"] for r in served] == list(range(len(served))) and len(served) >= SHOWN
+        assert_rows_equal(served, by_episode(out / "metrics.csv"))
+        for i in range(N):
+            served_i = get_json(base, f"/api/rows/agent_{i}")
+            assert [r["episode"] for r in served_i] == list(range(len(served_i))) and len(served_i) >= SHOWN
+            assert_rows_equal(served_i, by_episode(out / f"agent_{i}.csv"), lists=LISTS)
+
+        # the curves are the same numbers
+        env = state["series"]["env"]
+        metrics = by_episode(out / "metrics.csv")
+        assert env["team_return"] == [float(metrics[int(e)]["team_return"]) for e in env["episode"]]
+        assert env["team_cost"] == [float(metrics[int(e)]["team_cost"]) for e in env["episode"]]
+
+        # the event stream: everything first, then what is new
+        (kind0, first), (kind1, second) = read_events(base, 2, timeout_s=30)
+        assert (kind0, kind1) == ("state", "update")
+        assert env_points(first) >= SHOWN
+        assert len(first["graph"]["nodes"]) == N
+        new = second["series"].get("env", {}).get("episode", [])
+        assert all(e > first["series"]["env"]["episode"][-1] for e in new)
+
+        # SIGKILL one agent: dead on the monitor within a second
+        os.kill(pids["agent_2"], signal.SIGKILL)
+        killed = time.monotonic()
+        wait_state(base, lambda s: {p["name"]: p for p in s["processes"]}["agent_2"]["alive"] is False, proc, 1.0,
+                   "agent_2 shown dead")
+        took = time.monotonic() - killed
+        assert took < 1.0
+        # and its death is in the fault log: from liveliness, and from the launcher's faults.csv
+        state = wait_state(base, lambda s: {"left", "crash_agent"} <= {f["kind"] for f in s["faults"]}, proc, 10,
+                           "the death in the fault log")
+        assert {f["target"] for f in state["faults"]} == {"agent_2"}
+        assert {p["name"]: p for p in state["processes"]}["agent_0"]["alive"] is True
+
+
+@pytest.mark.parametrize("port, message", [("70000", "must be a port number in [0, 65535]"),
+                                           ("-1", "must be a port number in [0, 65535]"),
+                                           ("web", "must be a port number in [0, 65535]")])
+def test_bad_monitor_ports_are_one_line_errors(tmp_path, port, message):
+    for cmd in ([str(LAUNCHER), "--out", str(tmp_path / "run"), "--monitor", port],
+                ["-m", "monitor", "--run-id", "r1", "--connect", "tcp/127.0.0.1:7447", "--http-port", port]):
+        res = subprocess.run([sys.executable, *cmd], cwd=str(ROOT), capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_port_in_use_is_a_one_line_error(tmp_path):
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = str(taken.getsockname()[1])
+        res = subprocess.run([sys.executable, str(LAUNCHER), "--out", str(tmp_path / "run"), "--monitor", port],
+                             cwd=str(ROOT), capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and f"cannot serve on 127.0.0.1:{port}" in res.stderr
+        assert "Traceback" not in res.stderr and not (tmp_path / "run").exists()
+        res = subprocess.run([sys.executable, "-m", "monitor", "--run-id", "r1", "--connect", "tcp/127.0.0.1:9",
+                              "--http-port", port], cwd=str(ROOT), capture_output=True, text=True, timeout=60)
+        assert res.returncode == 2 and "Traceback" not in res.stderr
+        assert res.stderr.strip().splitlines()[-1].startswith(f"monitor: cannot serve on 127.0.0.1:{port}")
