@@ -172,6 +172,20 @@ class Bench:
             self.save()
         return out
 
+    def measure_monitor(self) -> dict:
+        """The N = 10 (``--agents``) iteration with the live monitor on against off, in turns (bench/monitor_pair.py)."""
+        from bench import inprocess, monitor_pair
+        a = self.args
+        first_train = inprocess.first_training_episode(inprocess.learner_config(a.task, a.hidden).batch_size)
+        out = {}
+        for n in a.agents:
+            res = monitor_pair.measure(self, n, a.monitor_pairs, first_train + (a.train_episodes or 20), first_train)
+            self.log(f"N={n} monitor on / off: iteration {res['ratio_on_vs_off']:.3f}x (pairs {res['pair_ratios']}; "
+                     f"the off runs differ by up to {res['noise_off_max_vs_min']:.3f}x among themselves)")
+            out[str(n)] = res
+            self.save()
+        return out
+
     def run(self) -> dict:
         from bench import inprocess, profile, swarm_runs
         a = self.args
@@ -187,6 +201,11 @@ class Bench:
                        "batch": inprocess.learner_config(a.task, a.hidden).batch_size, "threads": 1,
                        "cores": cores()}
         common.one_thread()
+        if a.monitor_pairs:
+            r["monitor"] = self.measure_monitor()
+            self.save()
+            if a.monitor_only:
+                return r
         r["micro"] = {
             "actor_inference": self.section("actor inference torch vs numpy", inprocess.actor_inference, a.task,
                                             a.hidden, a.seed),
@@ -589,7 +608,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="N=3 only, few repetitions (< 2 minutes)")
     ap.add_argument("--agents", type=int, nargs="+", default=None, help="swarm sizes (default 3 10 20; quick: 3)")
-    ap.add_argument("--out", default="bench/results/bench.json")
+    ap.add_argument("--out", default=None, help="default bench/results/bench.json (--monitor-only: monitor.json)")
     ap.add_argument("--work", default="/tmp/dpdac-bench", help="scratch folder for the runs")
     ap.add_argument("--task", default="formation")
     ap.add_argument("--hidden", type=int, default=128)
@@ -619,7 +638,14 @@ def main(argv: list[str] | None = None) -> int:
                          "(default 0.25 full, off quick; 0: never)")
     ap.add_argument("--gate-max-s", type=float, default=120.0, help="longest such wait per section (s)")
     ap.add_argument("--gate-total-s", type=float, default=900.0, help="longest such waiting in all (s)")
+    ap.add_argument("--monitor-pairs", type=int, default=0, metavar="K",
+                    help="K paired runs per N, live monitor off then on (bench/monitor_pair.py); 0: none")
+    ap.add_argument("--monitor-only", action="store_true", help="with --monitor-pairs: measure only that")
     args = ap.parse_args(argv)
+    if args.monitor_only and not args.monitor_pairs:
+        ap.error("--monitor-only needs --monitor-pairs K")
+    if args.out is None:
+        args.out = "bench/results/monitor.json" if args.monitor_only else "bench/results/bench.json"
     if args.agents is None:
         args.agents = [3] if args.quick else [3, 10, 20]
     if args.max_load is None:
@@ -628,6 +654,13 @@ def main(argv: list[str] | None = None) -> int:
         args.gate_cores = 0.0 if args.quick else 0.25
     r = Bench(args).run()
     print()
+    if args.monitor_only:
+        for key, m in r["monitor"].items():
+            print(f"N={key}: iteration with the monitor on / off {m['ratio_on_vs_off']:.3f}x over {m['pairs']} pairs "
+                  f"(each pair: {', '.join(f'{x:.3f}' for x in m['pair_ratios'])}); the off runs differ by up to "
+                  f"{m['noise_off_max_vs_min']:.3f}x among themselves")
+        print(f"\nwrote {args.out}")
+        return 0
     print_report(r)
     print(f"\nwrote {args.out}")
     return 0
