@@ -89,9 +89,9 @@ class MonitorState:
     def on_sample(self, key: str, payload: bytes, now: float = 0.0) -> bool:
         """One put on a monitor key; False (and a counted rejection) if it is not a valid Stats."""
         with self.lock:
+            self.version += 1   # (a rejection is news too: the page shows the monitor's own counts)
             try:
                 self._on_stats(key, payload, now)
-                self.version += 1
                 return True
             except ProtocolError as err:
                 self.rejects.add(err, key)
@@ -123,7 +123,7 @@ class MonitorState:
         if role == "topology":
             proc["answered"] = values.get("answered")
             return
-        row = {"episode": msg.episode, **values}
+        row = {**values, "episode": msg.episode}
         for field in LIST_FIELDS:
             row[field] = ";".join(map(str, getattr(msg, field)))
         if role == "agent":

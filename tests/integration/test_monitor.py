@@ -14,7 +14,9 @@ import time
 import pytest
 
 from monitor_helpers import assert_rows_equal, by_episode, env_points, free_port, get_json, read_events, wait_state
-from swarm_helpers import FAST, LAUNCHER, ROOT, launcher_log, swarm
+from swarm_helpers import FAST, LAUNCHER, ROOT, config, hostile_peer, launcher_log, swarm
+from swarm_proto import keys
+from swarm_proto.messages import Stats, encode
 
 N = 3
 SHOWN = 6   # episodes the monitor must have served before the comparison
@@ -63,6 +65,26 @@ def test_monitor_serves_the_csv_rows_and_shows_a_killed_agent_dead_within_a_seco
         assert len(first["graph"]["nodes"]) == N
         new = second["series"].get("env", {}).get("episode", [])
         assert all(e > first["series"]["env"]["episode"][-1] for e in new)
+
+        # garbage on the monitor's keys: each put one counted rejection, and the monitor goes on
+        rid = config(out)["run"]["run_id"]
+        good = Stats(episode=0, values={}, neighbours=[], arrived=[], received_from=[], sent_to=[], host="h", pid=1)
+        garbage = [(keys.monitor(rid, "env"), b"\x00garbage"), (keys.monitor(rid, "agent", 1), encode(good, rid, 2)),
+                   (keys.monitor(rid, "agent", 7), encode(good, rid, 7)), (keys.monitor(rid, "env"), encode(good, "x", "env")),
+                   (f"dpdac/{rid}/monitor/params/1", encode(good, rid, 1)), (keys.monitor(rid, "topology"), b"")]
+        with hostile_peer(config(out)) as session:
+            pub = session.declare_publisher(keys.monitor(rid, "env"))
+            deadline = time.monotonic() + 30
+            while not pub.matching_status.matching:
+                assert time.monotonic() < deadline, "the monitor's subscriber never matched"
+                time.sleep(0.05)
+            pub.undeclare()
+            for key, payload in garbage:
+                session.put(key, payload)
+            before = env_points(state)
+            state = wait_state(base, lambda s: sum(s["rejected"].values()) >= len(garbage) and env_points(s) > before + 2,
+                               proc, 30, "the garbage counted and the run shown going on")
+        assert state["rejected"] == {"decode": 2, "sender": 2, "run_id": 1, "msg_type": 1}
 
         # SIGKILL one agent: dead on the monitor within a second
         os.kill(pids["agent_2"], signal.SIGKILL)
