@@ -67,6 +67,19 @@ def read_events(base: str, count: int, timeout_s: float = 10.0) -> list[tuple[st
     return events
 
 
+def child_pid(parent: int, module: str) -> int:
+    """The pid of ``parent``'s child running ``python -m <module>``."""
+    children = Path(f"/proc/{parent}/task/{parent}/children").read_text().split()
+    for pid in map(int, children):
+        try:
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"-m" in argv and argv[argv.index(b"-m") + 1] == module.encode():
+            return pid
+    raise AssertionError(f"{parent} has no child running -m {module}")
+
+
 def by_episode(path: Path) -> dict[int, dict]:
     """A CSV's rows by episode; the first row of each (a row being written at the end may be cut short)."""
     out: dict[int, dict] = {}

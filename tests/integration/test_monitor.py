@@ -13,8 +13,9 @@ import time
 
 import pytest
 
-from monitor_helpers import assert_rows_equal, by_episode, env_points, free_port, get_json, read_events, wait_state
-from swarm_helpers import FAST, LAUNCHER, ROOT, config, hostile_peer, launcher_log, swarm
+from monitor_helpers import (assert_rows_equal, by_episode, child_pid, env_points, free_port, get_json, read_events,
+                             wait_state)
+from swarm_helpers import FAST, LAUNCHER, ROOT, config, hostile_peer, launcher_log, rows, swarm, wait_rows
 from swarm_proto import keys
 from swarm_proto.messages import Stats, encode
 
@@ -86,6 +87,17 @@ def test_monitor_serves_the_csv_rows_and_shows_a_killed_agent_dead_within_a_seco
                                proc, 30, "the garbage counted and the run shown going on")
         assert state["rejected"] == {"decode": 2, "sender": 2, "run_id": 1, "msg_type": 1}
 
+        # a frozen monitor holds nobody up (DROP puts, no subscription to anything a process waits on): SIGSTOP it,
+        # the run goes on; SIGCONT, and it shows the run again (frozen for a few episodes, less than a lease)
+        monitor_pid = child_pid(proc.pid, "monitor")
+        os.kill(monitor_pid, signal.SIGSTOP)
+        try:
+            logged = len(rows(out / "metrics.csv"))
+            wait_rows(out / "metrics.csv", logged + 3, proc, timeout_s=30)
+        finally:
+            os.kill(monitor_pid, signal.SIGCONT)
+        wait_state(base, lambda s: env_points(s) >= logged + 3, proc, 30, "the monitor showing the run again")
+
         # SIGKILL one agent: dead on the monitor within a second
         os.kill(pids["agent_2"], signal.SIGKILL)
         killed = time.monotonic()
@@ -124,3 +136,47 @@ def test_a_port_in_use_is_a_one_line_error(tmp_path):
                               "--http-port", port], cwd=str(ROOT), capture_output=True, text=True, timeout=60)
         assert res.returncode == 2 and "Traceback" not in res.stderr
         assert res.stderr.strip().splitlines()[-1].startswith(f"monitor: cannot serve on 127.0.0.1:{port}")
+
+
+def _session(listen: str | None = None, connect: str | None = None):
+    import zenoh
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps([listen or "tcp/127.0.0.1:0"]))
+    conf.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
+    return zenoh.open(conf)
+
+
+def test_stats_are_encoded_and_put_only_while_a_monitor_listens():
+    import zenoh
+
+    from swarm_proto.messages import decode
+    from swarm_transport.stats import StatsPublisher
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    process, monitor = _session(listen=endpoint), None
+    try:
+        pub = StatsPublisher(process, keys.monitor("r1", "agent", 2), "r1", 2)
+        for e in range(100):
+            pub.put(e, {"lambda": 1.5, "neighbours": "0;1"})
+        assert pub.sent == 0 and not pub.listening()   # nobody there: nothing encoded, nothing sent
+        monitor = _session(connect=endpoint)
+        sub = monitor.declare_subscriber(keys.monitor_all("r1"), zenoh.handlers.RingChannel(16))
+        deadline = time.monotonic() + 20
+        while not pub.listening():
+            assert time.monotonic() < deadline, "the subscriber never matched"
+            time.sleep(0.02)
+        pub.put(100, {"lambda": 1.5, "text": "0;1", "nan": float("nan"), "flag": True},
+                neighbours=[0, 1], arrived=[1], received_from=[1], sent_to=[0, 1])
+        sample = sub.recv()
+        msg = decode(sample.payload.to_bytes(), Stats, "r1", 2)
+        assert str(sample.key_expr) == keys.monitor("r1", "agent", 2) and pub.sent == 1
+        assert msg.episode == 100 and msg.values["lambda"] == 1.5 and msg.values["rss_mb"] > 10
+        assert set(msg.values) == {"lambda", "cpu_s", "rss_mb"}   # text, NaN and bools stay home
+        assert (msg.neighbours, msg.arrived, msg.pid) == ([0, 1], [1], os.getpid())
+        sub.undeclare()
+        pub.close()
+    finally:
+        if monitor is not None:
+            monitor.close()
+        process.close()
