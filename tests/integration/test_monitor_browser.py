@@ -99,6 +99,10 @@ def test_the_page_in_a_headless_browser_shows_the_graph_and_one_point_per_episod
                     mixed = j in id_list(rows[i]["received_from"]) and i in id_list(rows[j]["received_from"])
                     assert status == ("mixed" if mixed else status) and (status == "mixed") == mixed
                     assert weight == pytest.approx(1 / (1 + max(after[i].sum(), after[j].sum())))
+            hover = driver.execute_script("return [...document.querySelectorAll('#graph line.link')].map("
+                                          "l => [l.dataset.status, l.querySelector('title').textContent])")
+            for status, title in hover:   # the Metropolis weight on hover, for every link the round had
+                assert ("Metropolis weight w = " in title) == (status != "injected"), title
             assert state["graph"]["round"] == k
             rows_shown = driver.execute_script("return document.querySelectorAll('#processes tbody tr').length")
             assert rows_shown == N + 2
