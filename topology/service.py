@@ -80,7 +80,7 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
         while not stopping:
             if time.monotonic() - told_at >= MONITOR_EVERY_S:
                 told_at = time.monotonic()
-                monitor.put(max(latest_round, 0), {"answered": answered, **rejects.as_dict()})
+                monitor.put(min(max(latest_round, 0), run.episodes), {"answered": answered, **rejects.as_dict()})
             item = inbox.get(0.5)
             if item is None:
                 continue
@@ -110,7 +110,7 @@ def serve(run: RunConfig, net: NetConfig, topo: TopologyConfig) -> int:
             query.reply(str(query.key_expr), encode(reply, run.run_id, "topology"))
             query.drop()  # sends the final reply now, not when the object happens to be collected
             answered += 1
-            latest_round = max(latest_round, round_k)
+            latest_round = max(latest_round, round_k)   # (a forged query may name any round: clamped when told)
     finally:
         for d in decls:
             d.undeclare()
