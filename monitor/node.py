@@ -5,8 +5,9 @@ put; never parameters, actions, steps or ready reports), one liveliness subscrib
 and a get on the env server's spec queryable until it answers (the run's shared settings: N, episodes, b̄, the
 graph's seed and density).
 
-It never blocks a publisher: the Zenoh callbacks only append to a bounded deque (oldest dropped and counted
-when a burst outruns the reader) and ring an Event; one thread of ours decodes and aggregates. The processes put
+It never blocks a publisher: the Zenoh callbacks (samples and liveliness changes) only append to a bounded deque
+(oldest dropped and counted when a burst outruns the reader) and ring an Event; one thread of ours decodes and
+aggregates, so no Zenoh thread ever waits for the lock the web server reads the state under. The processes put
 with DROP congestion control, so even a frozen monitor process costs them nothing but dropped puts.
 """
 from __future__ import annotations
@@ -59,14 +60,19 @@ class MonitorNode:
 
     # --- Zenoh's threads: only enqueue -------------------------------------------------------------------------
     def _enqueue(self, sample: zenoh.Sample) -> None:
+        self._post(("stats", str(sample.key_expr), sample.payload.to_bytes() if sample.payload is not None else b""))
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        self._post(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+    def _post(self, item: tuple) -> None:
         if len(self._queue) >= BACKLOG:
             self._queue.popleft()
             self.dropped += 1
-        self._queue.append((str(sample.key_expr), sample.payload.to_bytes() if sample.payload is not None else b""))
+            if self.dropped == 1:
+                log.warning("monitor: more than %d samples waiting; dropping the oldest", BACKLOG)
+        self._queue.append(item)
         self._ring.set()
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        self.state.on_alive(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT, time.monotonic())
 
     # --- our threads ---------------------------------------------------------------------------------------
     def _read(self) -> None:
@@ -74,8 +80,11 @@ class MonitorNode:
             self._ring.wait(0.5)
             self._ring.clear()
             while self._queue:
-                key, payload = self._queue.popleft()
-                self.state.on_sample(key, payload, time.monotonic())
+                kind, key, value = self._queue.popleft()
+                if kind == "stats":
+                    self.state.on_sample(key, value, time.monotonic())
+                else:
+                    self.state.on_alive(key, value, time.monotonic())
 
     def _ask_settings(self) -> None:
         while not self._closing.is_set() and self.state.settings is None:
