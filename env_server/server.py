@@ -64,17 +64,20 @@ MAX_STAT = 1e12                     # |value| of a reported figure, at most
 MAX_DIGEST = 65536                  # entries of a ready report's parameter sketch, at most
 
 
-def check_ready_report(msg: Ready) -> None:
-    """A ready report's stats and digest are shown in metrics.csv: a bounded number of named figures of sane size,
-    and a flat float32 sketch, or a counted rejection."""
+def check_ready_report(msg: Ready) -> list[str]:
+    """A ready report's stats and digest are shown in metrics.csv: a bounded number of named figures and a flat
+    float32 sketch, or a counted rejection. Returns the names of figures too large to show (|value| > MAX_STAT): the
+    report itself stands, since an honest agent whose critic diverged reports such a loss, and refusing its report
+    would hold every episode's barrier for its timeout."""
     if len(msg.stats) > MAX_STATS:
         raise ProtocolError(Reject.RANGE, f"{len(msg.stats)} stats > {MAX_STATS}")
-    for name, value in msg.stats.items():
-        if not STAT_NAME.fullmatch(name) or abs(value) > MAX_STAT:
-            raise ProtocolError(Reject.RANGE, f"stat {name[:70]!r} = {value:.3g}")
+    for name in msg.stats:
+        if not STAT_NAME.fullmatch(name):
+            raise ProtocolError(Reject.RANGE, f"stat name {name[:70]!r}")
     if msg.digest.ndim != 1 or not 1 <= msg.digest.size <= MAX_DIGEST:
         raise ProtocolError(Reject.SHAPE, f"digest of shape {msg.digest.shape}")
     check_shape(msg.digest, msg.digest.shape, "digest")   # float32
+    return [name for name, value in msg.stats.items() if abs(value) > MAX_STAT]
 
 
 def read_header(path: Path) -> list[str]:
@@ -198,9 +201,13 @@ class EnvServer:
         agent not counted for it (restarted, resumed, or late), makes it ready for the next one."""
         if not 0 <= msg.episode <= self.run.episodes:
             raise ProtocolError(Reject.RANGE, f"ready for episode {msg.episode}; the run has {self.run.episodes}")
-        check_ready_report(msg)
+        too_large = check_ready_report(msg)
         if msg.episode <= self.counted.get(agent, -1):
             return
+        if too_large:   # counted once per report the barrier uses; the figures are left out of metrics.csv
+            self.rejects.add(ProtocolError(Reject.RANGE, f"agent {agent}'s {too_large[0]} = "
+                                                         f"{msg.stats[too_large[0]]:.3g} left out of the metrics"))
+            msg = dataclasses.replace(msg, stats={k: v for k, v in msg.stats.items() if k not in too_large})
         episode = max(msg.episode, self.next_episode)
         self.ready.setdefault(episode, {})[agent] = msg
 
