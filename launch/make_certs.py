@@ -1,47 +1,53 @@
 """Generate a CA, one certificate per process, and one Zenoh config file per process for a secure run.
 
-    python launch/make_certs.py --out certs --agents 3 --host 127.0.0.1
+    python launch/make_certs.py --out ~/dpdac-certs/run01 --agents 3 --run-id run01 --host 127.0.0.1
 
-writes into ``certs/``:
+writes into the folder (created mode 0700; keep it outside the checkout, or under an ignored ``certs/``):
 
 * ``ca.pem`` (the CA certificate every process trusts) and ``ca.key`` (the CA's private key: keep it off the
   machines of the run; it is only needed to issue more certificates),
 * ``<name>.pem`` / ``<name>.key`` for every process name (``env_server``, ``topology``, ``agent_0`` ..
-  ``agent_<N-1>``): the certificate's common name (CN) is the process name, its subjectAltName lists every
-  ``--host`` (the address the process is reached at, as written in the ``tls/<host>:<port>`` endpoints),
+  ``agent_<N-1>``): the certificate's common name (CN) is ``<name>@<run id>``, so a certificate is an identity in
+  one run only, its subjectAltName lists every ``--host`` (the address the process is reached at, as written in
+  the ``tls/<host>:<port>`` endpoints),
 * ``<name>.json5``: that process's Zenoh config: TLS with mutual authentication (every process presents its
   certificate both when it listens and when it connects, since peers do both) and a deny-by-default access
-  control list (ACL) that says what this process accepts from every other one.
+  control list (ACL) that says what this process accepts from every other one, on this run's keys only. The
+  file names its certificates relative to itself, so the folder works wherever it is copied to.
 
 Then start the run with TLS endpoints and the per-process file (``{name}`` is replaced by each process's name)::
 
-    python launch/run_swarm.py --agents 3 --rendezvous tls/127.0.0.1:7447 --listen tls/127.0.0.1:0 \
-        --zenoh-config 'certs/{name}.json5' ...
+    python launch/run_swarm.py --agents 3 --run-id run01 --secure --certs ~/dpdac-certs/run01 ...
 
-``--listen tls/...`` is needed: without it the other processes listen on plain tcp, and links made to those
-ports carry no certificate, so every ACL drops what comes over them. A CA already in ``--out`` (``ca.pem`` +
-``ca.key``) is reused, so more certificates can be issued for the same run.
+(``run_swarm --secure`` alone makes all of this itself, with a fresh CA, in ``<out>/certs/``; this tool is for
+runs over several hosts, which must share one CA.) Without ``--run-id`` a fresh one is drawn and printed. A
+folder that already holds a CA is refused; ``--ca DIR`` issues the certificates from the CA in DIR
+(``ca.pem`` + ``ca.key``) instead of a new one.
 
 Who enforces what: Zenoh applies an ACL only in the process that has it configured, so every process filters
 what it RECEIVES (the ``ingress`` flow) by the sender's certificate CN: data (put), queries, replies,
 declarations (subscribers, queryables, liveliness tokens). Declarations matter: a peer only sends a put or a
 query to peers whose subscriber or queryable declaration it accepted. What a process sends (``egress``) is
-allowed to every known process name. The rules, with ``<run>`` any run id (or ``--run-id``):
+allowed to every known process name. The rules, with ``<run>`` the run id:
 
-* env_server accepts from agent_i: put ``agent/i/action``; queries on ``env/ready`` and ``env/spec``;
-  subscriptions to ``env/step``, ``env/control``, ``agent/i/reward``; the liveliness token ``alive/agent/i``.
-  From topology: a subscription to ``env/control`` and the token ``alive/topology``.
-* topology accepts from agent_i: queries on ``topology/round/*/agent/i`` (its own neighbours only); from
-  env_server: put ``env/control``.
-* agent_i accepts from env_server: put ``env/step``, ``env/control``, ``agent/i/reward``, replies on
-  ``env/ready``/``env/spec``, its queryables and its subscriber of ``agent/*/action``, the token ``alive/env``;
-  from topology: replies on ``topology/round/*/agent/i``, its queryable, the token ``alive/topology``; from
-  agent_j: queries on ``agent/i/params``, put ``agent/i/verdict``, replies on ``agent/j/params``, j's queryable
-  ``agent/j/params``, j's subscriber ``agent/j/verdict``, the token ``alive/agent/j``.
+* env_server accepts from agent_i: put ``env/action/i`` and ``env/ready/i``; queries on ``env/spec``; its
+  subscription to its own inbox ``agent/i/**``; the liveliness token ``alive/agent/i``. From topology: a
+  subscription to ``topology/control``, its queryable, and the token ``alive/topology``.
+* topology accepts from agent_i: queries on ``topology/round/*/agent/i`` (its own neighbours only), i's
+  subscription to its inbox, the token ``alive/agent/i``; from env_server: put ``topology/control``, its
+  subscription to ``env/**`` and queryable ``env/spec``, the token ``alive/env``.
+* agent_i accepts from env_server: put ``agent/i/step``, ``agent/i/control``, ``agent/*/control``; replies on
+  and the queryable ``env/spec``; its subscription to ``env/**``; the token ``alive/env``. From topology:
+  replies on ``topology/round/*/agent/i``, its queryable ``topology/round/*/agent/*``, its subscription to
+  ``topology/control``, the token ``alive/topology``. From agent_j: put ``agent/i/params/j`` and ``agent/i/verdict/j`` (in j's own name only),
+  j's subscription to its inbox ``agent/j/**``, the token ``alive/agent/j``.
 * everyone accepts liveliness subscriptions and liveliness queries on ``alive/**`` from every known process.
 
+Some accepted declarations route nothing (the receiver never sends on those keys); they are accepted so that an
+honest run counts no refusal, and every refusal the launcher counts is someone's attempt.
+
 Anything else, and anything from a process whose certificate is not signed by the CA (no TLS link is set up at
-all) or whose CN is not a process name of the run, is dropped before it reaches the application.
+all) or whose CN is not a process name of this run, is dropped before it reaches the application.
 
 ``--auth usrpwd`` writes user/password configs instead (no certificates, plain ``tcp/`` endpoints): Zenoh's
 user/password check only identifies the connecting side to the listening one, so a peer mesh cannot apply a
@@ -99,6 +105,12 @@ def _san(hosts: list[str]) -> str:
     return ",".join(parts)
 
 
+def common_name(name: str, run_id: str) -> str:
+    """The CN of process ``name``'s certificate in run ``run_id``: the ACLs of one run name only its own CNs, so a
+    certificate issued for another run (even by the same CA) is nobody in this one."""
+    return f"{name}@{run_id}"
+
+
 def make_ca(out: Path, days: int, cn: str = "dpdac-swarm-ca") -> None:
     _openssl("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
              "-keyout", "ca.key", "-out", "ca.pem", "-days", str(days), "-subj", f"/CN={cn}",
@@ -107,19 +119,22 @@ def make_ca(out: Path, days: int, cn: str = "dpdac-swarm-ca") -> None:
     os.chmod(out / "ca.key", 0o600)
 
 
-def make_leaf(out: Path, name: str, hosts: list[str], days: int, ca: str = "ca") -> None:
-    """``<name>.key`` and ``<name>.pem``, CN = name, signed by ``<ca>.pem``/``<ca>.key`` in ``out``."""
+def make_leaf(out: Path, name: str, hosts: list[str], days: int, ca: str = "ca", cn: str | None = None,
+              ca_dir: Path | None = None) -> None:
+    """``<name>.key`` and ``<name>.pem`` in ``out``, CN = ``cn`` (default: name), signed by ``<ca>.pem`` /
+    ``<ca>.key`` in ``ca_dir`` (default: out). A random serial: nothing is written next to the CA."""
+    ca_dir = (ca_dir or out).resolve()
     ext = out / f"{name}.ext"
     ext.write_text(f"subjectAltName={_san(hosts)}\nbasicConstraints=critical,CA:FALSE\n"
                    "keyUsage=critical,digitalSignature,keyEncipherment\n"
                    "extendedKeyUsage=serverAuth,clientAuth\n")
     try:
         _openssl("req", "-new", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes",
-                 "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}", cwd=out)
+                 "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={cn or name}", cwd=out)
         os.chmod(out / f"{name}.key", 0o600)
-        _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key",
-                 "-CAcreateserial", "-out", f"{name}.pem", "-days", str(days), "-sha256", "-extfile", ext.name,
-                 cwd=out)
+        _openssl("x509", "-req", "-in", f"{name}.csr", "-CA", str(ca_dir / f"{ca}.pem"),
+                 "-CAkey", str(ca_dir / f"{ca}.key"), "-set_serial", str(secrets.randbits(63)),
+                 "-out", f"{name}.pem", "-days", str(days), "-sha256", "-extfile", ext.name, cwd=out)
     finally:
         ext.unlink(missing_ok=True)
         (out / f"{name}.csr").unlink(missing_ok=True)
@@ -139,9 +154,9 @@ def _all(run: str) -> str:
     return f"{keys.PREFIX}/{run}/**"
 
 
-def ingress_rules(me: str, sender: str, n_agents: int, run: str = "*") -> dict[str, list[str]]:
-    """What process ``me`` accepts from process ``sender``: message kind -> key expressions (matched by
-    inclusion). Built from ``swarm_proto.keys`` with ``*`` for the run id (or ``run``) and for indices."""
+def ingress_rules(me: str, sender: str, n_agents: int, run: str) -> dict[str, list[str]]:
+    """What process ``me`` accepts from process ``sender`` in run ``run``: message kind -> key expressions
+    (matched by inclusion). Built from ``swarm_proto.keys``, with ``*`` for indices where any is allowed."""
     agents = [f"agent_{i}" for i in range(n_agents)]
     allow: dict[str, list[str]] = {}
 
@@ -157,12 +172,20 @@ def ingress_rules(me: str, sender: str, n_agents: int, run: str = "*") -> dict[s
             add("liveliness_token", keys.alive(run, "agent", i))
         elif sender == "topology":
             add("declare_subscriber", keys.topology_control(run))
+            # declarations that route nothing here (the env server never queries the topology), accepted so that a
+            # run nobody attacks counts no refusal at all
+            add("declare_queryable", keys.topology_all(run))
             add("liveliness_token", keys.alive(run, "topology"))
     elif me == "topology":
         if sender in agents:
-            add("query", keys.topology_round(run, "*", int(sender.split("_")[1])))
+            i = int(sender.split("_")[1])
+            add("query", keys.topology_round(run, "*", i))
+            add("declare_subscriber", keys.agent_inbox(run, i))     # the topology puts nothing: routes nothing
+            add("liveliness_token", keys.alive(run, "agent", i))
         elif sender == "env_server":
             add("put", keys.topology_control(run))
+            add("declare_subscriber", keys.env_inbox(run))          # likewise
+            add("declare_queryable", keys.env_spec(run))
             add("liveliness_token", keys.alive(run, "env"))
     elif me in agents:
         i = int(me.split("_")[1])
@@ -175,6 +198,7 @@ def ingress_rules(me: str, sender: str, n_agents: int, run: str = "*") -> dict[s
         elif sender == "topology":
             add("reply", keys.topology_round(run, "*", i))
             add("declare_queryable", keys.topology_all(run))
+            add("declare_subscriber", keys.topology_control(run))   # an agent never puts there: routes nothing
             add("liveliness_token", keys.alive(run, "topology"))
         elif sender in agents and sender != me:
             j = int(sender.split("_")[1])
@@ -196,21 +220,23 @@ def _common_rules(run: str) -> list[dict]:
              "key_exprs": [keys.alive(run, "**")]}]
 
 
-def access_control(me: str, n_agents: int, run: str = "*") -> dict:
+def access_control(me: str, n_agents: int, run: str) -> dict:
     """The ``access_control`` section of peer ``me`` (TLS mode): deny by default; ingress by the sender's
-    certificate CN; egress to every process of the run."""
+    certificate CN (``common_name``: bound to the run id), on this run's keys only; egress to every process of
+    the run."""
     names = process_names(n_agents)
     everyone = [n for n in names if n != me]
     rules = _common_rules(run)
-    subjects = [{"id": "run", "cert_common_names": everyone}]
+    subjects = [{"id": "run", "cert_common_names": [common_name(n, run) for n in everyone]}]
     policies = [{"id": "run", "rules": ["egress", "liveliness"], "subjects": ["run"]}]
     for sender in everyone:
-        _add_sender(rules, subjects, policies, sender, ingress_rules(me, sender, n_agents, run), "cert_common_names")
+        _add_sender(rules, subjects, policies, sender, ingress_rules(me, sender, n_agents, run), "cert_common_names",
+                    common_name(sender, run))
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
 
-def router_access_control(n_agents: int, run: str = "*") -> dict:
+def router_access_control(n_agents: int, run: str) -> dict:
     """The ``access_control`` section of the env server as a Zenoh router (user/password mode): every message
     between clients passes through it, so it accepts from each sender (by user name) the union of what any
     process of the run accepts from that sender."""
@@ -233,10 +259,10 @@ def router_access_control(n_agents: int, run: str = "*") -> dict:
 
 
 def _add_sender(rules: list, subjects: list, policies: list, sender: str, allow: dict[str, list[str]],
-                field: str) -> None:
+                field: str, identity: str | None = None) -> None:
     if not allow:
         return
-    subjects.append({"id": sender, field: [sender]})
+    subjects.append({"id": sender, field: [identity or sender]})
     ids = []
     for kind, key_exprs in allow.items():
         rid = f"{sender}:{kind}"
@@ -246,27 +272,68 @@ def _add_sender(rules: list, subjects: list, policies: list, sender: str, allow:
     policies.append({"id": f"from {sender}", "rules": ids, "subjects": [sender]})
 
 
-def tls_section(out: Path, name: str) -> dict:
-    key, cert = str((out / f"{name}.key").resolve()), str((out / f"{name}.pem").resolve())
-    return {"root_ca_certificate": str((out / "ca.pem").resolve()),
+def tls_section(name: str) -> dict:
+    """The TLS settings of process ``name``: file names relative to the config file that holds them
+    (``swarm_transport.session`` resolves them), so a folder of configs works wherever it is copied to."""
+    key, cert = f"{name}.key", f"{name}.pem"
+    return {"root_ca_certificate": "ca.pem",
             "listen_private_key": key, "listen_certificate": cert,
             "connect_private_key": key, "connect_certificate": cert,
             "enable_mtls": True, "verify_name_on_connect": True}
 
 
-def process_config(out: Path, name: str, n_agents: int, run: str = "*", auth: str = "cert",
-                   password: str = "") -> dict:
+def process_config(name: str, n_agents: int, run: str, auth: str = "cert", password: str = "") -> dict:
     if auth == "cert":
-        return {"transport": {"link": {"tls": tls_section(out, name)}},
+        return {"transport": {"link": {"tls": tls_section(name)}},
                 "access_control": access_control(name, n_agents, run)}
     if name == "env_server":    # the router: checks every client's password, enforces the whole ACL
-        usrpwd = {"dictionary_file": str((out / "passwords.txt").resolve())}
+        usrpwd = {"dictionary_file": "passwords.txt"}
         return {"mode": "router", "transport": {"auth": {"usrpwd": usrpwd}},
                 "access_control": router_access_control(n_agents, run)}
     # a client: talks only to the router and listens on nothing; waits for the router at start (Zenoh's client
     # default is to give up at once)
     return {"mode": "client", "listen": {"endpoints": []}, "connect": {"timeout_ms": -1, "exit_on_failure": False},
             "transport": {"auth": {"usrpwd": {"user": name, "password": password}}}}
+
+
+def private_folder(out: Path) -> Path:
+    """``out``, created if need be, readable by its owner only (it holds private keys)."""
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    return out
+
+
+def write_run_certs(out: Path, run_id: str, n_agents: int, hosts: list[str], days: int = 30,
+                    ca_dir: Path | None = None, auth: str = "cert") -> list[str]:
+    """Everything one run needs in ``out``: a fresh CA (or ``ca_dir``'s, whose key stays where it is: only its
+    ``ca.pem`` is copied), a key and certificate per process with CN ``<name>@<run_id>``, and each process's
+    Zenoh config; or, with ``auth="usrpwd"``, passwords.txt and the configs. Returns the process names.
+    ValueError if ``out`` already holds a CA and ``ca_dir`` does not name it."""
+    keys.check_run_id(run_id)
+    private_folder(out)
+    names = process_names(n_agents)
+    passwords = {}
+    if auth == "cert":
+        if ca_dir is None:
+            if (out / "ca.pem").exists() or (out / "ca.key").exists():
+                raise ValueError(f"{out} already holds a CA: choose an empty folder, or name the CA to issue "
+                                 f"from with --ca {out}")
+            make_ca(out, days, cn=f"dpdac-swarm-ca {run_id}")
+        else:
+            missing = [f for f in ("ca.pem", "ca.key") if not (ca_dir / f).is_file()]
+            if missing:
+                raise ValueError(f"--ca {ca_dir}: no {' or '.join(missing)} there")
+            if (ca_dir.resolve() != out.resolve()):
+                shutil.copyfile(ca_dir / "ca.pem", out / "ca.pem")
+        for name in names:
+            make_leaf(out, name, hosts, days, cn=common_name(name, run_id), ca_dir=ca_dir)
+    else:
+        passwords = {name: secrets.token_urlsafe(18) for name in names if name != "env_server"}
+        write_private(out / "passwords.txt", "".join(f"{n}:{p}\n" for n, p in passwords.items()))
+    for name in names:
+        conf = process_config(name, n_agents, run_id, auth, passwords.get(name, ""))
+        write_private(out / f"{name}.json5", json.dumps(conf, indent=2) + "\n")
+    return names
 
 
 def write_private(path: Path, text: str) -> None:
@@ -278,12 +345,18 @@ def write_private(path: Path, text: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="make_certs", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, required=True, help="folder for the CA, certificates and configs")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="folder for the CA, certificates and configs (made mode 0700; keep it out of the "
+                             "checkout)")
     parser.add_argument("--agents", type=int, required=True, help="number of agents N (agent_0 .. agent_{N-1})")
     parser.add_argument("--host", action="append", default=[],
                         help="address the processes are reached at, as in the tls/<host>:<port> endpoints "
                              "(repeatable; every certificate names all of them; default 127.0.0.1)")
-    parser.add_argument("--run-id", default="*", help="restrict the ACL to one run id (default: any run)")
+    parser.add_argument("--run-id", default="",
+                        help="the run these certificates and ACLs are for (default: a fresh one, printed); pass "
+                             "the same --run-id to run_swarm")
+    parser.add_argument("--ca", type=Path, metavar="DIR",
+                        help="issue from the CA in DIR (ca.pem, ca.key) instead of a new one")
     parser.add_argument("--days", type=int, default=30, help="certificate validity")
     parser.add_argument("--auth", choices=("cert", "usrpwd"), default="cert",
                         help="cert: TLS + mTLS, ACL by certificate CN (default); usrpwd: user/password "
@@ -291,32 +364,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.agents < 1:
         parser.error("--agents must be >= 1")
-    if args.run_id != "*":
-        try:
-            keys.check_run_id(args.run_id)
-        except ValueError as err:
-            parser.error(str(err))
+    run_id = args.run_id or "r" + secrets.token_hex(5)
     hosts = args.host or ["127.0.0.1"]
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
-    names = process_names(args.agents)
-    passwords = {}
-    if args.auth == "cert":
-        if not (out / "ca.pem").exists():
-            make_ca(out, args.days)
-        for name in names:
-            make_leaf(out, name, hosts, args.days)
-    else:
-        passwords = {name: secrets.token_urlsafe(18) for name in names if name != "env_server"}
-        write_private(out / "passwords.txt", "".join(f"{n}:{p}\n" for n, p in passwords.items()))
-    for name in names:
-        conf = process_config(out, name, args.agents, args.run_id, args.auth, passwords.get(name, ""))
-        write_private(out / f"{name}.json5", json.dumps(conf, indent=2) + "\n")
-    endpoints = (f"--rendezvous tls/{hosts[0]}:7447 --listen tls/{hosts[0]}:0" if args.auth == "cert"
-                 else f"--rendezvous tcp/{hosts[0]}:7447")
+    try:
+        names = write_run_certs(args.out, run_id, args.agents, hosts, args.days, args.ca, args.auth)
+    except ValueError as err:
+        parser.error(str(err))
+    out = args.out.resolve()
+    flags = (f"--secure --certs {out}" if args.auth == "cert"
+             else f"--rendezvous tcp/{hosts[0]}:7447 --zenoh-config '{out}/{{name}}.json5'")
     print(f"wrote {'a CA, certificates and ' if args.auth == 'cert' else 'passwords.txt and '}{len(names)} "
-          f"process configs to {out}\nstart a run with:\n  python launch/run_swarm.py --agents {args.agents} "
-          f"{endpoints} --zenoh-config '{out}/{{name}}.json5'")
+          f"process configs for run {run_id} to {out}\nstart the run with:\n  python launch/run_swarm.py "
+          f"--agents {args.agents} --run-id {run_id} {flags}")
     return 0
 
 

@@ -38,6 +38,7 @@ from agent_node.link import EXIT_UNRECOVERABLE  # noqa: E402
 from env_server.server import EnvConfig, count_rows  # noqa: E402
 from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
+from launch import secure  # noqa: E402
 from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
 from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
 from swarm_proto.net import NetConfig  # noqa: E402
@@ -138,6 +139,7 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
                        help="do not restart processes that die unplanned: the first death fails the run "
                             "(the same as --max-restarts 0)")
     group.add_argument("--quiet", action="store_true", help="print only the summary")
+    secure.add_args(group)
     args = parser.parse_args(argv)
     if args.no_supervise:
         args.max_restarts = 0
@@ -184,6 +186,8 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
         out = Path(run.out_dir)
         if args.resume is None and "env" in args.roles and (out / "metrics.csv").exists():
             raise ValueError(f"{out} already holds a run: continue it with --resume {out}, or choose another --out")
+        sections["security"] = secure.configure(args, sections, previous, Swarm.names(
+            args.roles, args.agent_list, central=not spec.decentralized))
     except ValueError as err:
         parser.error(str(err))
     return args, sections
@@ -192,14 +196,24 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
 class Swarm:
     """The child processes of one run on this host, and the process faults the launcher injects into them."""
 
-    def __init__(self, out: Path, config: Path, roles: list[str], agent_ids: list[int], central: bool):
-        self.out, self.config = out, config
+    @staticmethod
+    def names(roles: list[str], agent_ids: list[int], central: bool) -> list[str]:
+        """The processes a launcher with these roles starts."""
+        return ([n for n, role in (("env_server", "env"), ("topology", "topology")) if role in roles] +
+                (([] if not central else ["central"]) + ([] if central else [f"agent_{i}" for i in agent_ids])
+                 if "agents" in roles else []))
+
+    def __init__(self, out: Path, config: Path, roles: list[str], agent_ids: list[int], central: bool,
+                 watch: secure.LogWatch | None = None):
+        self.out, self.config, self.watch = out, config, watch
         (out / "logs").mkdir(parents=True, exist_ok=True)
         self.env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
                         PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
         # Zenoh 1.10 closes a dead link with a 10 s linger inside one of two rx threads, stalling a process's
         # other links meanwhile (eclipse-zenoh/zenoh#2350); more rx workers keep the live links flowing
         self.env.setdefault("ZENOH_RUNTIME", "(rx: (worker_threads: 4))")
+        if watch is not None:   # Zenoh logs what it refuses; the watch counts it
+            self.env.setdefault("RUST_LOG", secure.RUST_LOG)
         self.commands: dict[str, list[str]] = {}
         if "env" in roles:
             self.commands["env_server"] = ["-m", "env_server"]
@@ -217,10 +231,16 @@ class Swarm:
             self.start(name)
 
     def start(self, name: str, *extra: str) -> None:
-        with open(self.out / "logs" / f"{name}.log", "a") as logf:
-            self.procs[name] = subprocess.Popen([sys.executable, *self.commands[name], "--config", str(self.config),
-                                                 *extra], stdout=logf, stderr=subprocess.STDOUT, env=self.env,
+        log_path = self.out / "logs" / f"{name}.log"
+        cmd = [sys.executable, *self.commands[name], "--config", str(self.config), *extra]
+        if self.watch is not None:
+            self.procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self.env,
                                                 cwd=str(ROOT))
+            self.watch.attach(name, self.procs[name].stdout, log_path)
+        else:
+            with open(log_path, "a") as logf:
+                self.procs[name] = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=self.env,
+                                                    cwd=str(ROOT))
         self.down.discard(name)
         pids = self.out / "pids.json"
         known = json.loads(pids.read_text()) if pids.exists() else {}
@@ -388,6 +408,13 @@ def progress_line(metrics: Path, episodes: int, started: float) -> str | None:
             f"ETA {max(0.0, (episodes - done) / max(rate, 1e-9)):6.0f} s")
 
 
+def started_here(out: Path, has_env: bool) -> bool:
+    """Whether this host's processes have played an episode (then a TLS failure is a link's, not the setup's)."""
+    if has_env:
+        return count_rows(out / "metrics.csv") > 0
+    return any(count_rows(p) > 0 for p in out.glob("agent_*.csv"))
+
+
 def _sigterm_as_interrupt(*_) -> None:
     raise KeyboardInterrupt
 
@@ -405,6 +432,11 @@ def main(argv: list[str] | None = None) -> int:
             stale.unlink(missing_ok=True)
         for folder in ("checkpoints", "models"):
             shutil.rmtree(out / folder, ignore_errors=True)
+    try:
+        secure.make_certs(sections["security"], sections)
+    except (ValueError, SystemExit) as err:
+        log.error("run_swarm: cannot make the run's certificates: %s", err)
+        return 1
     config = out / "config.json"
     write_config(config, sections)
     metrics = out / "metrics.csv"
@@ -412,7 +444,9 @@ def main(argv: list[str] | None = None) -> int:
     log.info("run %s: %s, %d agents on %s for %d episodes -> %s%s", run.run_id, sections["learner"].algo,
              run.n_agents, run.task, run.episodes, out, " (resumed)" if run.resume else "")
     started = time.monotonic()
-    swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized)
+    watch = secure.LogWatch(out) if sections["security"].mode == "tls" else None
+    swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized,
+                  watch=watch)
     faults_log = FaultLog(out)
     injector = FaultInjector(swarm, args.faults, faults_log)
     supervisor = Supervisor(swarm, faults_log, args.max_restarts, args.restart_backoff_s, args.restart_backoff_max_s)
@@ -422,13 +456,15 @@ def main(argv: list[str] | None = None) -> int:
     board.start(every_s=5.0)
     status = 0
     failure = None
-    last_print = 0.0
+    last_print = last_write = 0.0
     try:
         while True:
             finished = (swarm.procs["env_server"].poll() == 0 and "env_server" not in swarm.down if has_env
                         else all(p.poll() == 0 for p in swarm.procs.values()))
             if not finished:
                 failure = supervisor.poll(lambda: count_rows(metrics))
+                if watch is not None and watch.fatal and not failure and not started_here(out, has_env):
+                    failure = watch.fatal   # a certificate that cannot work: waiting out the start timeout won't help
                 if failure:
                     status = 1
                     break
@@ -447,6 +483,9 @@ def main(argv: list[str] | None = None) -> int:
                 break
             if injector.pending or injector.timers:
                 injector.poll(count_rows(metrics))
+            if watch is not None and time.monotonic() - last_write > 5.0:
+                watch.write(swarm.procs)    # the operator sees refusals while the run goes
+                last_write = time.monotonic()
             if has_env and not args.quiet and time.monotonic() - last_print > 5.0:
                 line = progress_line(metrics, run.episodes, started)
                 if line:
@@ -459,6 +498,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         swarm.stop()
         board.close()
+    if watch is not None:
+        watch.close()
+        log.info("%s (%s)", secure.summary(watch.write(swarm.procs)), watch.path)
     if status == 0:
         bad = swarm.failed()
         if bad:

@@ -134,6 +134,7 @@ HOST_SETTINGS = {
     "net": {"agent_port_base", "connect", "listen", "multicast", "rendezvous", "shared_memory", "start_timeout_s",
             "transport_loss", "zenoh_config"},
     "learner": {"checkpoint_every", "checkpoint_buffer_episodes"},
+    "security": {"certs_dir", "ca_dir"},    # launch/secure.py: where this host keeps its certificates
 }
 
 

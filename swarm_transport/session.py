@@ -5,12 +5,15 @@ service and the agents connect to it and also listen on a port of their own, so 
 every pair of agents a direct link. Multicast scouting is off unless asked for; every node sets the same
 explicit lease, because a frozen peer is only noticed after about one lease, and all our timeouts are
 chosen below it. A user's own Zenoh config file (``zenoh_config``) takes precedence: any key it sets to a
-value other than Zenoh's default is kept as the user wrote it.
+value other than Zenoh's default is kept as the user wrote it. The files it names (TLS keys and certificates, a
+password dictionary) may be given relative to the config file itself, so a folder of configs and certificates
+works wherever it is copied to (``launch/make_certs.py`` writes them so).
 """
 from __future__ import annotations
 
 import json
 import logging
+import os
 from typing import Any
 
 import zenoh
@@ -25,6 +28,29 @@ def _with_port(endpoint: str, port: int) -> str:
     locator, hash_, meta = endpoint.partition("#")
     head, _, _ = locator.rpartition(":")
     return f"{head}:{port}{hash_}{meta}"
+
+
+# keys of a Zenoh config that name files; relative ones are taken relative to the config file
+FILE_KEYS = tuple(f"transport/link/tls/{k}" for k in (
+    "root_ca_certificate", "listen_private_key", "listen_certificate", "connect_private_key",
+    "connect_certificate")) + ("transport/auth/usrpwd/dictionary_file",)
+
+
+def load_config_file(path: str) -> zenoh.Config:
+    """``path`` as a zenoh.Config, with the files it names made absolute (relative to the file's folder).
+    ValueError naming the file if it is missing or not a valid Zenoh config."""
+    if not os.path.isfile(path):
+        raise ValueError(f"zenoh config file {path} does not exist")
+    try:
+        conf = zenoh.Config.from_file(path)
+    except Exception as err:    # noqa: BLE001 - zenoh raises ZError, which names no file
+        raise ValueError(f"zenoh config file {path}: {err}") from None
+    folder = os.path.dirname(os.path.abspath(path))
+    for key in FILE_KEYS:
+        value = json.loads(conf.get_json(key))
+        if isinstance(value, str) and value and not os.path.isabs(value):
+            conf.insert_json5(key, json.dumps(os.path.join(folder, value)))
+    return conf
 
 
 def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: int | None = None) -> zenoh.Config:
@@ -53,7 +79,7 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: 
         ours["listen/endpoints"] = listen
         ours["connect/endpoints"] = [net.rendezvous, *net.connect]
     if net.zenoh_config:
-        conf = zenoh.Config.from_file(net.zenoh_config.replace("{name}", name))
+        conf = load_config_file(net.zenoh_config.replace("{name}", name))
         default = zenoh.Config()
         for key, value in ours.items():
             if conf.get_json(key) == default.get_json(key):
@@ -68,6 +94,8 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: 
 
 
 def open_session(net: NetConfig, *, name: str, is_rendezvous: bool = False, agent: int | None = None) -> zenoh.Session:
+    if os.environ.get("RUST_LOG"):   # Zenoh's own log, to stdout (the secure launcher counts refusals in it)
+        zenoh.try_init_log_from_env()
     return zenoh.open(zenoh_config(net, is_rendezvous=is_rendezvous, name=name, agent=agent))
 
 

@@ -18,11 +18,13 @@ FAST = ["--batch-size", "25", "--buffer-size", "5000", "--hidden", "32", "--chec
 
 
 @contextmanager
-def swarm(out: Path, *args: str, timeout_s: float = 240.0):
-    """Start run_swarm in its own process group; yields the Popen; kills the whole group on exit."""
+def swarm(out: Path, *args: str, timeout_s: float = 240.0, cwd: Path | None = None):
+    """Start run_swarm in its own process group (in ``cwd``, default the repository root, which a relative
+    ``out`` is taken against); yields the Popen; kills the whole group on exit."""
     cmd = [sys.executable, str(LAUNCHER), "--out", str(out), "--quiet", *args]
-    log = open(out.parent / f"{out.name}.launcher.log", "w")
-    proc = subprocess.Popen(cmd, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    where = Path(cwd) if cwd is not None else ROOT
+    log = open((where / out).parent / f"{Path(out).name}.launcher.log", "w")
+    proc = subprocess.Popen(cmd, cwd=str(where), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     proc.deadline = time.monotonic() + timeout_s
     try:
         yield proc

@@ -65,7 +65,7 @@ def host_specs(net: Network, base: Path, episodes: int) -> list[tuple]:
     a = net["a"]
     common = ["--agents", str(N_AGENTS), "--episodes", str(episodes), "--run-id", "hosts" + uuid.uuid4().hex[:8],
               "--seed", str(SEED), "--density", "0.67", "--rendezvous", a.endpoint(RENDEZVOUS_PORT),
-              "--shared-memory", "false", *TIMEOUTS, *FAST]
+              "--shared-memory", "false", *TIMEOUTS, *FAST, "--insecure"]   # the secure variant: test_security
     # the env server listens on the rendezvous, the topology service on a free port of a's address (gossip tells
     # the agents where); without --listen it would listen on 127.0.0.1, which no other host can reach
     specs = [(a, base / "a", ["--role", "env,topology", "--listen", a.endpoint(0), *common])]

@@ -1,26 +1,33 @@
-"""TLS, mutual TLS and a deny-by-default access control list keep intruders out of a running swarm (issue 5, check 7).
+"""TLS, mutual TLS and a deny-by-default access control list keep intruders out of a running swarm (issue 5, check 7;
+issue 20: the secure mode a newcomer turns on with one flag).
 
-The certificates and Zenoh configs come from ``launch/make_certs.py``, generated into tmp_path at test time. A
-3-agent run is started with ``tls/`` endpoints and ``--zenoh-config DIR/{name}.json5``; while it trains, the test
-process attacks it as real Zenoh peers:
+``run_swarm --secure`` is started the way a newcomer would: from a folder outside the checkout, with a relative
+``--out`` and no other security flag. It makes a fresh CA and one certificate per process (CN ``<name>@<run id>``)
+in ``<out>/certs``, switches every endpoint to ``tls/``, and writes the absolute paths into config.json. While
+the 3-agent run trains, the test process attacks it as real Zenoh peers:
 
 * outsiders without a valid certificate (plain tcp; TLS without a client certificate; a self-signed certificate
-  with CN agent_1; a certificate with CN agent_1 from a rogue CA) connect to every port the swarm listens on, put
-  garbage and forged actions on ``env/action/1``, push forged parameters to ``agent/0/params/1``, declare a
-  liveliness token, subscribe to agents' steps, and query ``env/spec``: no link is ever set up, nothing arrives
-  anywhere;
-* an insider holding agent 1's real certificate and key puts forged actions as agent 2 on ``env/action/2``,
-  a forged verdict and forged parameters as agent 2 on ``agent/0/verdict/2`` and ``agent/0/params/2``, declares a
+  with agent 1's CN; agent 1's certificate of an earlier run of the same id, from that run's CA) connect to every
+  port the swarm listens on, put garbage and forged actions on ``env/action/1``, push forged parameters to
+  ``agent/0/params/1``, declare a liveliness token, subscribe to agents' steps, and query ``env/spec``: no link is
+  ever set up, nothing arrives anywhere, and the listening processes count the failed handshakes;
+* an insider holding agent 1's real certificate and key forges, in other processes' names, every message of
+  issue 20's list: Control("stop") to every agent and to agent 0, a Step with done=True for agent 0, an Action as
+  agent 2, a Verdict(got=False) and Parameters as agent 2 on agent 0's link, a Ready as agent 2; it declares a
   liveliness token for an agent that is not in the run and subscribes to agents 0's and 2's steps (which carry
-  their rewards): the ACLs drop all of it, while what agent 1 may do (subscribe to its own steps, put on
-  ``env/action/1``) goes through, which shows that the link and the attack were real.
+  their rewards). The ACLs drop all of it, and each receiver's ``acl_denied`` count (``refused.json``) is at
+  least what was sent to it; what agent 1 may do (subscribe to its own steps, put on ``env/action/1``) goes
+  through, which shows that the link and the attack were real.
 
 The env server's counters must then show exactly the honest traffic (3 agents x 25 steps x episodes actions)
-plus the insider's allowed control puts (garbage on env/action/1, each counted as a 'decode' reject), and every
-agent's reject counters must be zero.
+plus the insider's allowed control puts (garbage on env/action/1, each counted as a 'decode' reject), every
+agent's reject counters must be zero, and the run must play every episode and exit 0.
 
 The same attack is made on a run in user/password mode (``make_certs --auth usrpwd``: the env server is a Zenoh
 router that checks passwords and enforces the whole ACL by user name; the other processes are its clients).
+
+A certificate that cannot work (a name that is not the address, another run's, another CA's) stops the launcher
+within seconds with one line that names the file or the endpoint and the reason.
 """
 from __future__ import annotations
 
@@ -35,20 +42,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import zenoh
 
 from security.intruders import Intruder, listening_ports, peer_config, tls_client, wait_until
-from swarm_helpers import FAST, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file, wait_rows
-from launch.make_certs import make_ca, make_leaf, make_self_signed, process_names
+from swarm_helpers import (FAST, LAUNCHER, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file,
+                           wait_rows)
+from launch.make_certs import common_name, make_self_signed, process_names, write_run_certs
 from launch.run_swarm import free_port
 from swarm_proto import keys
-from swarm_proto.messages import Action, Params, Verdict, encode
+from swarm_proto.messages import Action, Control, Params, Ready, Step, Verdict, encode
+from swarm_transport.session import load_config_file
 
 pytestmark = pytest.mark.timeout(300)
 N_AGENTS = 3
 STEPS = 25          # the default episode length
-EPISODES = 200      # ~0.12 s each on loopback: long enough that the whole attack happens while the run goes on
+EPISODES = 100      # 0.1-0.4 s each on loopback: the attack (~25 episodes on a loaded machine) ends well before
 CONTROL_PUTS = 3    # garbage the insider may legitimately put on agent/1/action (counted as 'decode' rejects)
+RID = "certs01"     # the run id of the certificates make_certs writes here
+ROUNDS = 5          # how many times the insider sends each forgery
 
 
 def _make_certs(out: Path, *extra: str) -> Path:
@@ -61,27 +71,47 @@ def _make_certs(out: Path, *extra: str) -> Path:
 
 @pytest.fixture
 def certs(tmp_path) -> Path:
-    return _make_certs(tmp_path / "certs", "--host", "127.0.0.1")
+    return _make_certs(tmp_path / "certs", "--host", "127.0.0.1", "--run-id", RID)
 
 
 def _openssl(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(["openssl", *args], input="", capture_output=True, text=True, timeout=30)
 
 
-def test_make_certs_writes_a_ca_certificates_and_loadable_configs(certs):
+def test_make_certs_writes_a_ca_certificates_and_loadable_configs(certs, tmp_path):
+    assert stat.S_IMODE(certs.stat().st_mode) == 0o700
     for name in process_names(N_AGENTS):
         cert, key = certs / f"{name}.pem", certs / f"{name}.key"
         assert _openssl("verify", "-CAfile", str(certs / "ca.pem"), str(cert)).returncode == 0, name
         text = _openssl("x509", "-in", str(cert), "-noout", "-subject", "-ext", "subjectAltName").stdout
-        assert f"CN = {name}" in text and "IP Address:127.0.0.1" in text, text
+        assert f"CN = {name}@{RID}" in text and "IP Address:127.0.0.1" in text, text
         assert stat.S_IMODE(key.stat().st_mode) == 0o600
-        conf = zenoh.Config.from_file(str(certs / f"{name}.json5"))   # raises on any key zenoh does not know
+        # the file names its certificates relative to itself (no path of the machine that made it) ...
+        raw = json.loads((certs / f"{name}.json5").read_text())
+        assert raw["transport"]["link"]["tls"]["listen_certificate"] == f"{name}.pem"
+        # ... and they resolve against the file's folder, wherever it was copied to
+        moved = tmp_path / "elsewhere" / "certs"
+        if not moved.exists():
+            moved.parent.mkdir()
+            subprocess.run(["cp", "-a", str(certs), str(moved)], check=True)
+        conf = load_config_file(str(moved / f"{name}.json5"))   # raises on any key zenoh does not know
         tls = json.loads(conf.get_json("transport/link/tls"))
         assert tls["enable_mtls"] is True and tls["verify_name_on_connect"] is True
-        assert tls["listen_certificate"] == tls["connect_certificate"] == str(cert.resolve())
+        assert tls["listen_certificate"] == tls["connect_certificate"] == str(moved / f"{name}.pem")
         acl = json.loads(conf.get_json("access_control"))
         assert acl["enabled"] is True and acl["default_permission"] == "deny"
+        # the ACL knows this run's identities and this run's keys only
+        assert {cn for sub in acl["subjects"] for cn in sub["cert_common_names"]} == {
+            common_name(n, RID) for n in process_names(N_AGENTS) if n != name}
+        assert all(k.startswith(f"dpdac/{RID}/") for rule in acl["rules"] for k in rule["key_exprs"])
     assert stat.S_IMODE((certs / "ca.key").stat().st_mode) == 0o600
+    # an existing CA is never reused silently; --ca names it
+    again = subprocess.run([sys.executable, str(ROOT / "launch" / "make_certs.py"), "--out", str(certs),
+                            "--agents", "1", "--run-id", "other"], capture_output=True, text=True, timeout=60)
+    assert again.returncode == 2 and "already holds a CA" in again.stderr and "Traceback" not in again.stderr
+    issued = _make_certs(tmp_path / "issued", "--run-id", "other", "--ca", str(certs))
+    assert (issued / "ca.pem").read_text() == (certs / "ca.pem").read_text() and not (issued / "ca.key").exists()
+    assert _openssl("verify", "-CAfile", str(certs / "ca.pem"), str(issued / "agent_0.pem")).returncode == 0
 
 
 def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
@@ -107,19 +137,28 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
         # the insider's link is up and live: it gets agent 1's steps (agent 1 may subscribe to them)
         wait_until(lambda: ins.peers() >= 1 and ins.counts()["samples"].get(keys.agent_step(rid, 1), 0) > 0, 30,
                    "the insider to receive a step")
-        # the env server's subscriber of env/** is known to the insider: its put on env/action/2 is really sent over
-        # the link (not dropped locally for want of a route); only the receiving side's ACL can stop it
-        assert ins.matching(keys.env_action(rid, 2))
-        # likewise agent 0's inbox: a verdict or parameters in agent 2's name would really be sent
-        assert ins.matching(keys.agent_verdict(rid, 0, 2)) and ins.matching(keys.agent_params(rid, 0, 2))
-
         now = len(rows(out / "metrics.csv"))
         forged_as_2 = encode(Action(episode=now + 20, t=0, action=np.zeros(2, np.float32)), rid, 2)
         forged_as_1 = encode(Action(episode=now + 20, t=0, action=np.zeros(2, np.float32)), rid, 1)
-        forged_verdict = encode(Verdict(round=0, got=False), rid, 2)
         forged_params = {j: encode(Params(round=now + 5, tensors={"actor": np.zeros(4, np.float32)}), rid, j)
                          for j in (1, 2)}
-        for _ in range(5):
+        # issue 20's list, each in the name of a process agent 1 is not: key -> payload
+        forgeries = {
+            keys.agent_control(rid, "*"): encode(Control(command="stop", episode=now + 1), rid, "env"),
+            keys.agent_control(rid, 0): encode(Control(command="stop", episode=now + 1), rid, "env"),
+            keys.agent_step(rid, 0): encode(Step(episode=now + 1, t=3, obs=np.zeros((N_AGENTS, 4), np.float32),
+                                                 joint_action=None, reward=0.0, cost=0.0, done=True, terminated=True),
+                                            rid, "env"),
+            keys.env_action(rid, 2): forged_as_2,
+            keys.agent_verdict(rid, 0, 2): encode(Verdict(round=now + 1, got=False), rid, 2),
+            keys.env_ready(rid, 2): encode(Ready(episode=now + 1, stats={}, digest=np.zeros(8, np.float32)), rid, 2),
+            keys.agent_params(rid, 0, 2): forged_params[2],
+        }
+        # every forged key has a subscriber the insider knows of, so each put is really sent over a link (not
+        # dropped locally for want of a route): only the receiving side's ACL can stop it
+        for key in forgeries:
+            assert ins.matching(key), key
+        for _ in range(ROUNDS):
             for who in outs:
                 who.put(keys.env_action(rid, 1), b"\x00 garbage from an outsider")
                 who.put(keys.env_action(rid, 1), forged_as_1)
@@ -127,11 +166,9 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
                 who.put(keys.agent_params(rid, 0, 1), forged_params[1])
                 who.put(keys.agent_params(rid, 0, 1), b"\x00 garbage parameters")
                 who.query(keys.env_spec(rid))
-            ins.put(keys.env_action(rid, 2), forged_as_2)
+            for key, payload in forgeries.items():
+                ins.put(key, payload)
             ins.put(keys.env_action(rid, 2), b"\x00 garbage as agent 2")
-            # a verdict and parameters as agent 2: arriving, agent 0 would count them
-            ins.put(keys.agent_verdict(rid, 0, 2), forged_verdict)
-            ins.put(keys.agent_params(rid, 0, 2), forged_params[2])
             time.sleep(0.3)
         for _ in range(CONTROL_PUTS):
             ins.put(keys.env_action(rid, 1), b"\x00 garbage agent 1 may send")
@@ -190,9 +227,11 @@ def _check(out: Path, rid: str, outsider_peers: dict, counts: dict) -> None:
     assert ins.get(keys.agent_step(rid, 0), 0) == 0 and ins.get(keys.agent_step(rid, 2), 0) == 0, ins
 
 
-def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None):
-    """Start the run, attack it once 2 episodes are logged, let it finish; the intruders' observations."""
-    with swarm(out, "--agents", str(N_AGENTS), "--episodes", str(EPISODES), *FAST, *flags) as proc:
+def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None, cwd: Path | None = None):
+    """Start the run (from ``cwd`` with ``--out`` relative to it, if given), attack it once 2 episodes are logged,
+    let it finish; the intruders' observations."""
+    out_arg = out.relative_to(cwd) if cwd is not None else out
+    with swarm(out_arg, "--agents", str(N_AGENTS), "--episodes", str(EPISODES), *FAST, *flags, cwd=cwd) as proc:
         wait_for_file(out / "config.json", 60, proc)
         rid = config(out)["run"]["run_id"]
         before = wait_rows(out / "metrics.csv", 2, proc)
@@ -209,50 +248,80 @@ def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None
     return rid, outsider_peers, counts
 
 
-def test_tls_run_trains_and_keeps_outsiders_and_impostors_out(tmp_path, certs):
-    rogue, selfsigned = tmp_path / "rogue", tmp_path / "selfsigned"
-    rogue.mkdir()
-    selfsigned.mkdir()
-    make_ca(rogue, days=2, cn="rogue-ca")
-    make_leaf(rogue, "agent_1", ["127.0.0.1"], days=2)          # right CN, wrong CA
-    make_self_signed(selfsigned, "agent_1", ["127.0.0.1"])       # right CN, no CA at all
-    ca = certs / "ca.pem"
-    port = free_port()
+def test_secure_run_from_any_folder_refuses_and_counts_every_forgery(tmp_path):
+    elsewhere = tmp_path / "newcomer"      # a folder outside the checkout; --out relative to it
+    elsewhere.mkdir()
+    out = elsewhere / "run"
+    state: dict = {}
 
     def on_start(ports):
-        # env server: the rendezvous only; topology and every agent: one port each
+        cfg = config(out)
+        rid = cfg["run"]["run_id"]
+        certs = out / "certs"
+        # one flag did it all: tls endpoints, a folder of certificates outside the checkout, absolute paths
+        assert cfg["security"] == {"mode": "tls", "certs_dir": str(certs), "ca_dir": ""}, cfg["security"]
+        assert cfg["net"]["zenoh_config"] == str(certs / "{name}.json5")
+        assert cfg["net"]["rendezvous"].startswith("tls/127.0.0.1:") and cfg["run"]["out_dir"] == str(out)
+        assert ROOT not in certs.parents
+        assert stat.S_IMODE(certs.stat().st_mode) == 0o700
+        assert not (certs / "ca.key").exists()      # a fresh CA signs this run's certificates and no others
+        for name in process_names(N_AGENTS):
+            assert stat.S_IMODE((certs / f"{name}.key").stat().st_mode) == 0o600
+        port = int(cfg["net"]["rendezvous"].rsplit(":", 1)[1])
         assert port in ports and len(ports) >= 2 + N_AGENTS, ports
-        # the rendezvous speaks TLS with the env server's certificate (verified against the CA, IP SAN 127.0.0.1)
-        # and, once the handshake is done, refuses a client that showed no certificate of its own
-        ctx = ssl.create_default_context(cafile=str(ca))
+        # the rendezvous speaks TLS with the env server's certificate of this run (verified against the run's CA
+        # and the IP SAN) and, once the handshake is done, refuses a client that showed no certificate of its own
+        ctx = ssl.create_default_context(cafile=str(certs / "ca.pem"))
         with socket.create_connection(("127.0.0.1", port), timeout=10) as raw:
             with ctx.wrap_socket(raw, server_hostname="127.0.0.1") as tls:
-                assert tls.getpeercert()["subject"] == ((("commonName", "env_server"),),)
+                assert tls.getpeercert()["subject"] == ((("commonName", common_name("env_server", rid)),),)
                 with pytest.raises(ssl.SSLError, match="CERTIFICATE_REQUIRED"):
                     tls.recv(1)
+        # outsiders' credentials: an earlier run of the same id (its own fresh CA), a self-signed certificate
+        earlier, selfsigned = tmp_path / "earlier", tmp_path / "selfsigned"
+        write_run_certs(earlier, rid, N_AGENTS, ["127.0.0.1"], days=2)
+        selfsigned.mkdir()
+        make_self_signed(selfsigned, "agent_1", ["127.0.0.1"])
+        state.update(ca=certs / "ca.pem", certs=certs, earlier=earlier, selfsigned=selfsigned)
 
     def outsiders(ports):
+        ca = state["ca"]
         tls = {"tcp": None,
                "tls_no_client_cert": tls_client(ca),
-               "tls_self_signed_agent_1": tls_client(ca, selfsigned / "agent_1.key", selfsigned / "agent_1.pem"),
-               "tls_rogue_ca_agent_1": tls_client(ca, rogue / "agent_1.key", rogue / "agent_1.pem")}
+               "tls_self_signed_agent_1": tls_client(ca, state["selfsigned"] / "agent_1.key",
+                                                     state["selfsigned"] / "agent_1.pem"),
+               "tls_earlier_run_agent_1": tls_client(ca, state["earlier"] / "agent_1.key",
+                                                     state["earlier"] / "agent_1.pem")}
         return {name: peer_config([f"{'tcp' if t is None else 'tls'}/127.0.0.1:{p}" for p in ports], t)
                 for name, t in tls.items()}
 
     def insider(ports):
+        certs = state["certs"]
         return peer_config([f"tls/127.0.0.1:{p}" for p in ports],
-                           tls_client(ca, certs / "agent_1.key", certs / "agent_1.pem"))
+                           tls_client(certs / "ca.pem", certs / "agent_1.key", certs / "agent_1.pem"))
 
-    out = tmp_path / "run"
-    rid, outsider_peers, counts = _run_attacked(
-        out, ["--rendezvous", f"tls/127.0.0.1:{port}", "--listen", "tls/127.0.0.1:0",
-              "--zenoh-config", str(certs / "{name}.json5")], outsiders, insider, on_start)
-    assert config(out)["net"]["rendezvous"] == f"tls/127.0.0.1:{port}"
+    rid, outsider_peers, counts = _run_attacked(out, ["--secure"], outsiders, insider, on_start, cwd=elsewhere)
     _check(out, rid, outsider_peers, counts)
+
+    # refused, and counted where the operator sees it: each receiver's ACL dropped at least what was sent to it
+    refused = json.loads((out / "refused.json").read_text())
+    print(f"refused: {json.dumps(refused)}")
+    assert sorted(refused) == sorted(process_names(N_AGENTS)), refused
+    sent_to = {"env_server": 3 * ROUNDS,     # an Action and garbage as agent 2, a Ready as agent 2
+               "agent_0": 5 * ROUNDS,        # stop to all, stop to 0, a Step, a Verdict and Parameters as agent 2
+               "agent_1": ROUNDS, "agent_2": ROUNDS}     # stop to all
+    for name, n in sent_to.items():
+        # at least what was sent; at most that plus the insider's few declarations (subscriptions, a token)
+        assert n <= refused[name]["acl_denied"] <= n + 10, (name, refused[name])
+    assert json.loads((out / "env_server.json").read_text())["refused"] == refused["env_server"]
+    # the outsiders' failed handshakes were counted by the processes they knocked at, the rendezvous among them
+    assert refused["env_server"]["tls_handshake"] >= 1, refused
+    assert sum(r["tls_handshake"] for r in refused.values()) >= 3, refused
+    assert "refused: env_server acl_denied" in launcher_log(out)
 
 
 def test_user_password_run_behind_a_router_keeps_outsiders_and_impostors_out(tmp_path):
-    creds = _make_certs(tmp_path / "creds", "--auth", "usrpwd")
+    creds = _make_certs(tmp_path / "creds", "--auth", "usrpwd", "--run-id", RID)
     assert stat.S_IMODE((creds / "passwords.txt").stat().st_mode) == 0o600
     stolen = json.loads((creds / "agent_1.json5").read_text())["transport"]["auth"]["usrpwd"]
     port = free_port()
@@ -268,6 +337,52 @@ def test_user_password_run_behind_a_router_keeps_outsiders_and_impostors_out(tmp
 
     out = tmp_path / "run"
     rid, outsider_peers, counts = _run_attacked(
-        out, ["--rendezvous", router[0], "--zenoh-config", str(creds / "{name}.json5")],
+        out, ["--rendezvous", router[0], "--zenoh-config", str(creds / "{name}.json5"), "--run-id", RID],
         outsiders, lambda ports: peer_config(router, usrpwd=stolen), on_start)
     _check(out, rid, outsider_peers, counts)
+
+
+def _launcher(*args: str) -> tuple[subprocess.CompletedProcess, float]:
+    started = time.monotonic()
+    proc = subprocess.run([sys.executable, str(LAUNCHER), "--quiet", *args], cwd=str(ROOT), capture_output=True,
+                          text=True, timeout=120)
+    return proc, time.monotonic() - started
+
+
+def test_a_certificate_that_cannot_work_stops_the_launcher_in_one_line_within_seconds(tmp_path, certs):
+    run = ["--agents", str(N_AGENTS), "--episodes", "5", *FAST, "--start-timeout-s", "60"]
+    # (a) a subjectAltName that is not the address of the endpoints: found before anything starts
+    wrong_name = _make_certs(tmp_path / "wrong_name", "--host", "10.9.9.9", "--run-id", RID)
+    proc, took = _launcher(*run, "--out", str(tmp_path / "r1"), "--run-id", RID, "--secure", "--certs", str(wrong_name))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"{wrong_name / 'env_server.pem'}: does not name 127.0.0.1" in lines[-1], lines
+    assert took < 30, took
+    # (b) certificates made for another run id: not this run's identities
+    proc, took = _launcher(*run, "--out", str(tmp_path / "r2"), "--run-id", "another", "--certs", str(certs))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+    assert f"CN '{common_name('env_server', RID)}' is not '{common_name('env_server', 'another')}'" in proc.stderr
+    assert took < 30, took
+
+    # (c) another CA, which only the handshake shows: the env server and the topology with one CA, the agents with
+    # another, as two hosts would be if their folders came from two make_certs calls
+    other_ca = _make_certs(tmp_path / "other_ca", "--host", "127.0.0.1", "--run-id", RID)
+    port = free_port()
+    shared = [*run, "--run-id", RID, "--rendezvous", f"tcp/127.0.0.1:{port}", "--secure"]
+    host_a, host_b = tmp_path / "a", tmp_path / "b"
+    with swarm(host_a, *shared, "--role", "env,topology", "--certs", str(certs)) as env_host:
+        wait_for_file(host_a / "config.json", 60, env_host)
+        started = time.monotonic()
+        with swarm(host_b, *shared, "--role", "agents", "--certs", str(other_ca)) as agents_host:
+            rc = finish(agents_host)
+        took = time.monotonic() - started
+        assert env_host.poll() is None    # the env host waits on: it cannot know whether more agents will come
+    text = launcher_log(host_b)
+    failed = [line for line in text.splitlines() if line.startswith("run failed: ")]
+    print(f"\nagents host stopped after {took:.1f} s: {failed}")
+    assert rc == 1 and "Traceback" not in text, text
+    assert len(failed) == 1 and f"TLS to tls/127.0.0.1:{port} failed: invalid peer certificate" in failed[0], text
+    assert took < 50, took      # the start timeout is 60 s; most of this is the processes starting (imports)
+    # and the env server counted the handshakes it refused (written when its launcher was stopped)
+    refused = json.loads((host_a / "refused.json").read_text())
+    assert refused["env_server"]["tls_handshake"] >= 1, refused

@@ -96,7 +96,9 @@ class Intruder:
         self.decls.append(self.session.liveliness().declare_token(key))
 
     def put(self, key: str, payload: bytes) -> None:
-        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        # to the others only: a forged step on agent 0's key must not count as one of agent 0's steps it received
+        self.session.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK,
+                         allowed_destination=zenoh.Locality.REMOTE)
         self.puts += 1
 
     def matching(self, key: str, timeout_s: float = 5.0) -> bool:
