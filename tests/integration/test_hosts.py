@@ -18,6 +18,9 @@ closing to a cut-off host stalls the other links of the process too (see docs/mu
 from __future__ import annotations
 
 import json
+import shutil
+import subprocess
+import sys
 import time
 import uuid
 from pathlib import Path
@@ -26,7 +29,7 @@ import numpy as np
 import pytest
 
 from netns import HostRun, Network, NamespacesUnavailable, launchers
-from swarm_helpers import FAST, config, id_list, rows
+from swarm_helpers import FAST, ROOT, config, id_list, rows
 from topology.graph import sample_graph
 
 N_AGENTS = 3
@@ -60,21 +63,24 @@ def hosts():
         net.close()
 
 
-def host_specs(net: Network, base: Path, episodes: int) -> list[tuple]:
-    """(host, out folder, launcher flags) for the env/topology host and the two agent hosts."""
+def host_specs(net: Network, base: Path, episodes: int, run_id: str = "",
+               security: dict[str, list[str]] | None = None) -> list[tuple]:
+    """(host, out folder, launcher flags) for the env/topology host and the two agent hosts; ``security``: each
+    host's security flags (default ``--insecure``: plain links, though not on loopback)."""
     a = net["a"]
-    common = ["--agents", str(N_AGENTS), "--episodes", str(episodes), "--run-id", "hosts" + uuid.uuid4().hex[:8],
+    common = ["--agents", str(N_AGENTS), "--episodes", str(episodes), "--run-id", run_id or "hosts" + uuid.uuid4().hex[:8],
               "--seed", str(SEED), "--density", "0.67", "--rendezvous", a.endpoint(RENDEZVOUS_PORT),
-              "--shared-memory", "false", *TIMEOUTS, *FAST, "--insecure"]   # the secure variant: test_security
+              "--shared-memory", "false", *TIMEOUTS, *FAST]
+    security = security or {label: ["--insecure"] for label in "abc"}
     # the env server listens on the rendezvous, the topology service on a free port of a's address (gossip tells
     # the agents where); without --listen it would listen on 127.0.0.1, which no other host can reach
-    specs = [(a, base / "a", ["--role", "env,topology", "--listen", a.endpoint(0), *common])]
+    specs = [(a, base / "a", ["--role", "env,topology", "--listen", a.endpoint(0), *common, *security["a"]])]
     for label, ids in AGENTS_ON.items():
         host = net[label]
         others = [net[o].endpoint(AGENT_PORT_BASE + j) for o, js in AGENTS_ON.items() if o != label for j in js]
         specs.append((host, base / label, ["--role", "agents", "--agent-ids", ",".join(map(str, ids)),
                                            "--listen", host.endpoint(0), "--agent-port-base", str(AGENT_PORT_BASE),
-                                           "--connect", *others, *common]))
+                                           "--connect", *others, *common, *security[label]]))
     return specs
 
 
@@ -276,3 +282,41 @@ def test_partitioned_host_heals_and_its_agents_rejoin(hosts, tmp_path):
           f"{N_AGENTS} ready {all_ready - healed:+.1f} s from the heal; {len(while_out)} env rows while c was out "
           f"(agents ready: {sorted(set(while_out))}); slowest episode of host b's agents meanwhile {b_slowest:.1f} s; "
           f"{len(lost)} rounds lost links")
+
+
+@pytest.mark.timeout(300)
+def test_three_hosts_secure_with_one_certificate_folder_each(hosts, tmp_path):
+    """docs/multi-host.md's secure recipe: make_certs once, for every host's address and the run id; each host gets
+    its own copy of the folder, wherever it lands, without the CA's key; then one flag on each host."""
+    episodes = 8
+    run_id = "secure" + uuid.uuid4().hex[:8]
+    made = tmp_path / "made"
+    subprocess.run([sys.executable, str(ROOT / "launch" / "make_certs.py"), "--out", str(made), "--agents",
+                    str(N_AGENTS), "--run-id", run_id, *(f"--host={hosts[h].addr}" for h in "abc")],
+                   check=True, capture_output=True, timeout=120)
+    security = {}
+    for label in "abc":
+        copy = tmp_path / f"host_{label}" / "certs"
+        shutil.copytree(made, copy)
+        (copy / "ca.key").unlink()      # the CA key stays where the certificates were made
+        security[label] = ["--secure", "--certs", str(copy)]
+    with launchers(host_specs(hosts, tmp_path, episodes, run_id, security)) as runs:
+        codes = wait_all(runs, timeout_s=240)
+        assert codes == {"a": 0, "b": 0, "c": 0}, logs(runs)
+    check_folders(tmp_path)
+    for label in "abc":
+        cfg = config(tmp_path / label)
+        assert cfg["security"]["mode"] == "tls" and cfg["security"]["certs_dir"] == str(tmp_path / f"host_{label}" / "certs")
+        assert cfg["net"]["rendezvous"] == f"tls/{hosts['a'].addr}:{RENDEZVOUS_PORT}"
+        assert all(e.startswith("tls/") for e in (*cfg["net"]["listen"], *cfg["net"]["connect"]))
+        # nobody attacked: nothing was refused anywhere
+        refused = json.loads((tmp_path / label / "refused.json").read_text())
+        assert refused and all(n == 0 for c in refused.values() for n in c.values()), (label, refused)
+    metrics = rows(tmp_path / "a" / "metrics.csv")
+    assert [int(r["episode"]) for r in metrics] == list(range(episodes))
+    assert all(int(r["agents_ready"]) == N_AGENTS for r in metrics)
+    per_agent = agent_rows(tmp_path)
+    for i, agent in per_agent.items():
+        assert [int(r["episode"]) for r in agent] == list(range(episodes)), i
+        assert any(host_of(j) != host_of(i) for r in agent for j in id_list(r["received_from"])), \
+            f"agent {i} never got parameters from the other agent host"
