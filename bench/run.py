@@ -4,6 +4,7 @@ same run, as ratios.
     python -m bench                 # full: N = 3, 10, 20 (waits for a quiet machine first)
     python -m bench --quick         # N = 3 only, few repetitions (< 2 minutes)
     python -m bench --agents 3 10   # choose the swarm sizes
+    python -m bench --secure-cost   # only the secure mode's cost: plain and --secure runs, N = 3 and 10
 
 Writes ``--out`` (default ``bench/results/bench.json``) and prints the table. Sections, per N:
 
@@ -245,6 +246,44 @@ class Bench:
 
     def save(self) -> None:
         common.write_json(Path(self.args.out), self.result)
+
+    # --- the secure mode's cost (--secure-cost) -----------------------------------------------------------
+    def run_secure_cost(self) -> dict:
+        """Only the secure mode's cost: for each N a plain run and a ``run_swarm --secure`` run (TLS, mTLS, the
+        run's ACL and the launcher counting refusals) of the same seed and length, back to back so that the
+        machine's load changes as little as it can between them, and the secure/plain ratio of the time per
+        step (learning off, and training) and per consensus round."""
+        from bench import inprocess, swarm_runs
+        a = self.args
+        r = self.result
+        r["meta"] = {"machine": machine(), "argv": sys.argv[1:], "agents": a.agents,
+                     "started": time.strftime("%Y-%m-%d %H:%M:%S"), "load_at_start": loadavg()}
+        if a.max_load > 0:
+            r["meta"]["quiet_wait"] = common.wait_quiet(a.max_load, poll_s=30, max_wait_s=a.max_wait, log=self.log)
+        common.one_thread()
+        first_train = inprocess.first_training_episode(inprocess.learner_config(a.task, a.hidden).batch_size)
+        episodes = first_train + (a.train_episodes or 15)
+        r["secure"] = {}
+        for n in a.agents:
+            res: dict = {}
+            for mode, flags in (("plain", []), ("secure", ["--secure"])):
+                res[mode] = self.section(f"N={n} distributed run, {mode}", swarm_runs.run, n, task=a.task,
+                                         episodes=episodes, first_train=first_train, out=self.work / f"secure_n{n}_{mode}",
+                                         seed=a.seed, log=self.log, extra=["--density", str(a.density), *flags])
+            res["secure_over_plain"] = {
+                "play_step_s_learning_off": ratio(_g(res, "secure", "play_step_s_learning_off"),
+                                                  _g(res, "plain", "play_step_s_learning_off")),
+                "play_step_s_training": ratio(_g(res, "secure", "play_step_s_training"),
+                                              _g(res, "plain", "play_step_s_training")),
+                "agent_round_s": ratio(_g(res, "secure", "agent_round_s", "median"),
+                                       _g(res, "plain", "agent_round_s", "median")),
+                "iteration_s": ratio(_g(res, "secure", "iteration_s", "median"),
+                                     _g(res, "plain", "iteration_s", "median")),
+            }
+            self.log(f"N={n} secure/plain: " + ", ".join(f"{k} {v:.2f}x" for k, v in res["secure_over_plain"].items()))
+            r["secure"][str(n)] = res
+            self.save()
+        return r
 
 
 # --- figures -----------------------------------------------------------------------------------------------
@@ -619,13 +658,22 @@ def main(argv: list[str] | None = None) -> int:
                          "(default 0.25 full, off quick; 0: never)")
     ap.add_argument("--gate-max-s", type=float, default=120.0, help="longest such wait per section (s)")
     ap.add_argument("--gate-total-s", type=float, default=900.0, help="longest such waiting in all (s)")
+    ap.add_argument("--secure-cost", action="store_true",
+                    help="measure only the secure mode's cost: a plain and a --secure run per N, back to back "
+                         "(default N: 3 10)")
     args = ap.parse_args(argv)
+    if args.secure_cost and args.agents is None:
+        args.agents = [3, 10]
     if args.agents is None:
         args.agents = [3] if args.quick else [3, 10, 20]
     if args.max_load is None:
         args.max_load = 0.0 if args.quick else 1.5
     if args.gate_cores is None:
         args.gate_cores = 0.0 if args.quick else 0.25
+    if args.secure_cost:
+        Bench(args).run_secure_cost()
+        print(f"\nwrote {args.out}")
+        return 0
     r = Bench(args).run()
     print()
     print_report(r)
