@@ -199,9 +199,10 @@ class Swarm:
     @staticmethod
     def names(roles: list[str], agent_ids: list[int], central: bool) -> list[str]:
         """The processes a launcher with these roles starts."""
-        return ([n for n, role in (("env_server", "env"), ("topology", "topology")) if role in roles] +
-                (([] if not central else ["central"]) + ([] if central else [f"agent_{i}" for i in agent_ids])
-                 if "agents" in roles else []))
+        names = [name for name, role in (("env_server", "env"), ("topology", "topology")) if role in roles]
+        if "agents" in roles:
+            names += ["central"] if central else [f"agent_{i}" for i in agent_ids]
+        return names
 
     def __init__(self, out: Path, config: Path, roles: list[str], agent_ids: list[int], central: bool,
                  watch: secure.LogWatch | None = None):

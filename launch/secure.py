@@ -126,6 +126,10 @@ def configure(args, sections: dict, previous: dict, local_names: list[str]) -> S
     open_to = exposed(net)
     secure = args.secure or named or (not args.insecure and (bool(open_to) or before.get("mode") == "tls"))
     if not secure:
+        for name in local_names if net.zenoh_config else []:
+            path = net.zenoh_config.replace("{name}", name)
+            if not os.path.isfile(path):
+                raise ValueError(f"--zenoh-config: {path} (for {name}) does not exist")
         if open_to:
             log.warning("WARNING: --insecure: %s %s not loopback, and the links are plain: anyone who reaches "
                         "them can join run %s as any process", ", ".join(open_to),

@@ -43,6 +43,9 @@ def test_insecure_opts_out_with_a_one_line_warning(tmp_path, caplog):
 
 def test_a_relative_zenoh_config_is_made_absolute(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
+    (tmp_path / "certs").mkdir()
+    for name in ("env_server", "topology", "agent_0", "agent_1", "agent_2"):
+        (tmp_path / "certs" / f"{name}.json5").write_text("{}")
     _, sections = _parse(tmp_path, "--zenoh-config", "certs/{name}.json5")
     assert sections["net"].zenoh_config == str(tmp_path / "certs" / "{name}.json5")
 
@@ -54,6 +57,7 @@ def test_a_relative_zenoh_config_is_made_absolute(tmp_path, monkeypatch):
     (["--certs", "/nonexistent/certs"], "ca.pem is missing"),
     (["--secure", "--ca", "/nonexistent/ca"], "it needs ca.pem and ca.key"),
     (["--secure", "--algo", "masac-lag"], "decentralized runs only"),
+    (["--zenoh-config", "/nonexistent/{name}.json5"], "/nonexistent/env_server.json5 (for env_server) does not exist"),
 ])
 def test_contradictions_and_missing_files_are_one_line_errors(tmp_path, capsys, flags, message):
     with pytest.raises(SystemExit) as exit_:
