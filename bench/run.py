@@ -268,8 +268,9 @@ class Bench:
             res: dict = {}
             for mode, flags in (("plain", []), ("secure", ["--secure"])):
                 res[mode] = self.section(f"N={n} distributed run, {mode}", swarm_runs.run, n, task=a.task,
-                                         episodes=episodes, first_train=first_train, out=self.work / f"secure_n{n}_{mode}",
-                                         seed=a.seed, log=self.log, extra=["--density", str(a.density), *flags])
+                                         episodes=episodes, first_train=first_train,
+                                         out=self.work / f"secure_n{n}_{mode}", seed=a.seed, log=self.log,
+                                         extra=["--density", str(a.density), *flags])
             res["secure_over_plain"] = {
                 "play_step_s_learning_off": ratio(_g(res, "secure", "play_step_s_learning_off"),
                                                   _g(res, "plain", "play_step_s_learning_off")),

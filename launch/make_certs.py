@@ -39,8 +39,9 @@ allowed to every known process name. The rules, with ``<run>`` the run id:
 * agent_i accepts from env_server: put ``agent/i/step``, ``agent/i/control``, ``agent/*/control``; replies on
   and the queryable ``env/spec``; its subscription to ``env/**``; the token ``alive/env``. From topology:
   replies on ``topology/round/*/agent/i``, its queryable ``topology/round/*/agent/*``, its subscription to
-  ``topology/control``, the token ``alive/topology``. From agent_j: put ``agent/i/params/j`` and ``agent/i/verdict/j`` (in j's own name only),
-  j's subscription to its inbox ``agent/j/**``, the token ``alive/agent/j``.
+  ``topology/control``, the token ``alive/topology``. From agent_j: put ``agent/i/params/j`` and
+  ``agent/i/verdict/j`` (in j's own name only), j's subscription to its inbox ``agent/j/**``, the token
+  ``alive/agent/j``.
 * everyone accepts liveliness subscriptions and liveliness queries on ``alive/**`` from every known process.
 
 Some accepted declarations route nothing (the receiver never sends on those keys); they are accepted so that an

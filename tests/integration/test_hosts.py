@@ -68,7 +68,8 @@ def host_specs(net: Network, base: Path, episodes: int, run_id: str = "",
     """(host, out folder, launcher flags) for the env/topology host and the two agent hosts; ``security``: each
     host's security flags (default ``--insecure``: plain links, though not on loopback)."""
     a = net["a"]
-    common = ["--agents", str(N_AGENTS), "--episodes", str(episodes), "--run-id", run_id or "hosts" + uuid.uuid4().hex[:8],
+    run_id = run_id or "hosts" + uuid.uuid4().hex[:8]
+    common = ["--agents", str(N_AGENTS), "--episodes", str(episodes), "--run-id", run_id,
               "--seed", str(SEED), "--density", "0.67", "--rendezvous", a.endpoint(RENDEZVOUS_PORT),
               "--shared-memory", "false", *TIMEOUTS, *FAST]
     security = security or {label: ["--insecure"] for label in "abc"}
@@ -306,7 +307,7 @@ def test_three_hosts_secure_with_one_certificate_folder_each(hosts, tmp_path):
     check_folders(tmp_path)
     for label in "abc":
         cfg = config(tmp_path / label)
-        assert cfg["security"]["mode"] == "tls" and cfg["security"]["certs_dir"] == str(tmp_path / f"host_{label}" / "certs")
+        assert cfg["security"] == {"mode": "tls", "certs_dir": str(tmp_path / f"host_{label}" / "certs"), "ca_dir": ""}
         assert cfg["net"]["rendezvous"] == f"tls/{hosts['a'].addr}:{RENDEZVOUS_PORT}"
         assert all(e.startswith("tls/") for e in (*cfg["net"]["listen"], *cfg["net"]["connect"]))
         # nobody attacked: nothing was refused anywhere

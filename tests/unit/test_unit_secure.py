@@ -82,8 +82,8 @@ _DROP = ("\x1b[2m2026-12-17T02:11:42.8Z\x1b[0m \x1b[34mTRACE\x1b[0m  rx-0 Thread
 _ALERT = ("2026-12-17T02:11:25.684142Z  WARN acc-0 ThreadId(05) zenoh_link_tls::unicast: received fatal alert: "
           "DecryptError. Hint: increase the system open file limit.\n")
 _BAD_NAME = ("2026-12-17T02:12:01.1Z DEBUG net-0 ThreadId(03) zenoh::net::runtime::orchestrator: Unable to connect to "
-             "configured peer tls/127.0.0.1:17447! Can not create a new TLS link bound to IpAddress(V4(Ipv4Addr([127, 0,"
-             " 0, 1]))): invalid peer certificate: certificate not valid for name \"127.0.0.1\"; certificate is only "
+             "configured peer tls/127.0.0.1:17447! Can not create a new TLS link bound to IpAddress(V4(Ipv4Addr(["
+             "127, 0, 0, 1]))): invalid peer certificate: certificate not valid for name \"127.0.0.1\"; certificate is only "
              "valid for IpAddress(10.9.9.9) at /root/.cargo/git/zenoh-link-tls/src/unicast.rs:378.. Retry in 250ms.\n")
 _NOT_UP = ("2026-12-17T02:12:01.1Z DEBUG net-0 ThreadId(03) zenoh::net::runtime::orchestrator: Unable to connect to "
            "configured peer tls/127.0.0.1:17447! Can not create a new TLS link bound to 127.0.0.1:17447: Connection "
