@@ -55,7 +55,7 @@ from swarm_transport.session import load_config_file
 pytestmark = pytest.mark.timeout(300)
 N_AGENTS = 3
 STEPS = 25          # the default episode length
-EPISODES = 100      # 0.1-0.4 s each on loopback: the attack (~25 episodes on a loaded machine) ends well before
+EPISODES = 200      # 0.1-0.4 s each on loopback: the attack took episodes 2..66 on a quiet machine, 2..26 loaded
 CONTROL_PUTS = 3    # garbage the insider may legitimately put on agent/1/action (counted as 'decode' rejects)
 RID = "certs01"     # the run id of the certificates make_certs writes here
 ROUNDS = 5          # how many times the insider sends each forgery
@@ -311,8 +311,9 @@ def test_secure_run_from_any_folder_refuses_and_counts_every_forgery(tmp_path):
                "agent_0": 5 * ROUNDS,        # stop to all, stop to 0, a Step, a Verdict and Parameters as agent 2
                "agent_1": ROUNDS, "agent_2": ROUNDS}     # stop to all
     for name, n in sent_to.items():
-        # at least what was sent; at most that plus the insider's few declarations (subscriptions, a token)
-        assert n <= refused[name]["acl_denied"] <= n + 10, (name, refused[name])
+        # at least what was sent; at most that plus the insider's declarations: 3 subscriptions, a token, and the
+        # publishers and interests of its 7 matching checks (measured: 2 to 11 at agent 1, which accepts none)
+        assert n <= refused[name]["acl_denied"] <= n + 20, (name, refused[name])
     assert json.loads((out / "env_server.json").read_text())["refused"] == refused["env_server"]
     # the outsiders' failed handshakes were counted by the processes they knocked at, the rendezvous among them
     assert refused["env_server"]["tls_handshake"] >= 1, refused
