@@ -27,7 +27,8 @@ The same attack is made on a run in user/password mode (``make_certs --auth usrp
 router that checks passwords and enforces the whole ACL by user name; the other processes are its clients).
 
 A certificate that cannot work (a name that is not the address, another run's, another CA's) stops the launcher
-within seconds with one line that names the file or the endpoint and the reason.
+within seconds with one line that names the file or the endpoint and the reason; a certificate of another run
+from the run's own CA gets a link, and the ACL refuses and counts everything on it.
 """
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ import pytest
 from security.intruders import Intruder, listening_ports, peer_config, tls_client, wait_until
 from swarm_helpers import (FAST, LAUNCHER, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file,
                            wait_rows)
-from launch.make_certs import common_name, make_self_signed, process_names, write_run_certs
+from launch.make_certs import common_name, make_leaf, make_self_signed, process_names, write_run_certs
 from launch.run_swarm import free_port
 from swarm_proto import keys
 from swarm_proto.messages import Action, Control, Params, Ready, Step, Verdict, encode
@@ -378,6 +379,24 @@ def test_a_certificate_that_cannot_work_stops_the_launcher_in_one_line_within_se
             rc = finish(agents_host)
         took = time.monotonic() - started
         assert env_host.poll() is None    # the env host waits on: it cannot know whether more agents will come
+        # (d) the same CA, another run's identity (a CA named for several runs, --ca): TLS accepts the link, since
+        # the CA signed it, and the env server's ACL, which names this run's CNs only, refuses all of it
+        earlier = tmp_path / "earlier_same_ca"
+        earlier.mkdir()
+        make_leaf(earlier, "agent_1", ["127.0.0.1"], days=2, cn=common_name("agent_1", "earlier"), ca_dir=certs)
+        intruder = Intruder("same_ca_other_run", peer_config(
+            [f"tls/127.0.0.1:{port}"], tls_client(certs / "ca.pem", earlier / "agent_1.key", earlier / "agent_1.pem")))
+        try:
+            wait_until(lambda: intruder.peers() >= 1, 30, "the same-CA intruder's link")
+            intruder.token(keys.alive(RID, "agent", 1))
+            intruder.subscribe(keys.agent_step(RID, 1))
+            assert not intruder.matching(keys.env_ready(RID, 1), timeout_s=2.0)   # no declaration reached it
+            wait_until(lambda: (host_a / "refused.json").exists() and json.loads(
+                (host_a / "refused.json").read_text())["env_server"]["acl_denied"] >= 2, 30,
+                "the env server to count the same-CA intruder's refused declarations")
+            assert intruder.counts()["samples"] == {}
+        finally:
+            intruder.close()
     text = launcher_log(host_b)
     failed = [line for line in text.splitlines() if line.startswith("run failed: ")]
     print(f"\nagents host stopped after {took:.1f} s: {failed}")
@@ -386,4 +405,5 @@ def test_a_certificate_that_cannot_work_stops_the_launcher_in_one_line_within_se
     assert took < 50, took      # the start timeout is 60 s; most of this is the processes starting (imports)
     # and the env server counted the handshakes it refused (written when its launcher was stopped)
     refused = json.loads((host_a / "refused.json").read_text())
+    print(f"env host refused: {refused}")
     assert refused["env_server"]["tls_handshake"] >= 1, refused
