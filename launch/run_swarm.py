@@ -501,7 +501,7 @@ def main(argv: list[str] | None = None) -> int:
         board.close()
     if watch is not None:
         watch.close()
-        log.info("%s (%s)", secure.summary(watch.write(swarm.procs)), watch.path)
+        log.info("%s (%s)", secure.summary(watch.write(swarm.procs, final=True)), watch.path)
     if status == 0:
         bad = swarm.failed()
         if bad:

@@ -307,19 +307,22 @@ class LogWatch:
         with self.lock:
             return {name: {r: c[r] for r in REASONS} for name, c in sorted(self.counts.items())}
 
-    def write(self, names) -> dict[str, dict[str, int]]:
-        """refused.json (every process started here, zeros included) and the env server's ``refused``."""
+    def write(self, names, final: bool = False) -> dict[str, dict[str, int]]:
+        """refused.json (every process started here, zeros included); with ``final`` (every child has exited, so
+        none is writing its own file), also the env server's ``refused`` in env_server.json."""
         counts = {name: {r: 0 for r in REASONS} for name in names}
         counts.update(self.snapshot())
         tmp = self.path.with_suffix(".tmp")
         tmp.write_text(json.dumps(counts, indent=2, sort_keys=True))
         os.replace(tmp, self.path)
         env = self.path.parent / "env_server.json"
-        if "env_server" in counts and env.exists():
+        if final and "env_server" in counts and env.exists():
             try:
                 data = json.loads(env.read_text())
                 data["refused"] = counts["env_server"]
-                env.write_text(json.dumps(data, indent=2, sort_keys=True))
+                tmp = env.with_suffix(".tmp")
+                tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
+                os.replace(tmp, env)
             except (OSError, ValueError) as err:
                 log.warning("could not add the refusals to %s: %s", env, err)
         return counts

@@ -104,7 +104,7 @@ def test_log_watch_counts_refusals_and_names_the_endpoint_of_a_certificate_failu
     # of a rendezvous not up yet do not flood it
     assert "a line of its own" in text and "DecryptError" in text and "\x1b" not in text
     assert "Msg intercepted" not in text and "Connection refused" not in text
-    counts = watch.write(["agent_0", "agent_1"])
+    counts = watch.write(["agent_0", "agent_1"], final=True)
     assert counts["agent_1"] == {"acl_denied": 0, "tls_handshake": 0}
     assert json.loads((tmp_path / "refused.json").read_text()) == counts
     assert secure.summary(counts) == "refused: agent_0 acl_denied 3, agent_0 tls_handshake 2"
