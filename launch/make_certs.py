@@ -43,6 +43,8 @@ allowed to every known process name. The rules, with ``<run>`` the run id:
   ``agent/i/verdict/j`` (in j's own name only), j's subscription to its inbox ``agent/j/**``, the token
   ``alive/agent/j``.
 * everyone accepts liveliness subscriptions and liveliness queries on ``alive/**`` from every known process.
+* everyone accepts from every process of the run what it sends in its own name (``own_name_traffic``): a peer
+  that joins a running swarm receives others' traffic until its declarations are known, and drops it unharmed.
 
 Some accepted declarations route nothing (the receiver never sends on those keys); they are accepted so that an
 honest run counts no refusal, and every refusal the launcher counts is someone's attempt.
@@ -209,7 +211,27 @@ def ingress_rules(me: str, sender: str, n_agents: int, run: str) -> dict[str, li
             add("liveliness_token", keys.alive(run, "agent", j))
     else:
         raise ValueError(f"unknown process name {me!r}")
+    if sender != me and sender in process_names(n_agents):
+        for kind, key_exprs in own_name_traffic(sender, run).items():
+            add(kind, *(k for k in key_exprs if k not in allow.get(kind, [])))
     return allow
+
+
+def own_name_traffic(sender: str, run: str) -> dict[str, list[str]]:
+    """What ``sender`` sends in its own name (its own index, or its role's keys), to whichever process: accepted
+    by every process of the run. A peer that (re)joins a running swarm receives such puts and queries for others
+    until its declarations have reached the senders (Zenoh sends to a new peer until it knows what the peer
+    wants); they match no subscriber or queryable there and are dropped without harm. Accepting them keeps the
+    refusal counts of an honest run at zero, so that each counted refusal is someone speaking in another's
+    name or beyond its role."""
+    if sender == "env_server":
+        return {"put": [keys.agent_step(run, "*"), keys.agent_control(run, "*"), keys.topology_control(run)]}
+    if sender.startswith("agent_"):
+        j = int(sender.split("_")[1])
+        return {"put": [keys.agent_params(run, "*", j), keys.agent_verdict(run, "*", j), keys.env_action(run, j),
+                        keys.env_ready(run, j)],
+                "query": [keys.topology_round(run, "*", j), keys.env_spec(run)]}
+    return {}
 
 
 def _common_rules(run: str) -> list[dict]:
