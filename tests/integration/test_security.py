@@ -311,10 +311,13 @@ def test_secure_run_from_any_folder_refuses_and_counts_every_forgery(tmp_path):
     sent_to = {"env_server": 3 * ROUNDS,     # an Action and garbage as agent 2, a Ready as agent 2
                "agent_0": 5 * ROUNDS,        # stop to all, stop to 0, a Step, a Verdict and Parameters as agent 2
                "agent_1": ROUNDS, "agent_2": ROUNDS}     # stop to all
+    # only the insider has a link, so no receiver can count more than everything it sent and declared: its puts,
+    # 3 subscriptions, a token, and a publisher and a matching interest per forged key (7)
+    insider_total = counts["insider_agent_1"]["puts"] + 3 + 1 + 2 * 7
     for name, n in sent_to.items():
-        # at least what was sent; at most that plus the insider's declarations: 3 subscriptions, a token, and the
-        # publishers and interests of its 7 matching checks (measured: 2 to 11 at agent 1, which accepts none)
-        assert n <= refused[name]["acl_denied"] <= n + 20, (name, refused[name])
+        # measured above what was sent: 3 at the env server and agent 0, 1 to 14 at agent 1, which accepts
+        # nothing from its twin (its declarations, and puts Zenoh sends to a peer before it knows its interests)
+        assert n <= refused[name]["acl_denied"] <= insider_total, (name, refused[name], insider_total)
     assert json.loads((out / "env_server.json").read_text())["refused"] == refused["env_server"]
     # the outsiders' failed handshakes were counted by the processes they knocked at, the rendezvous among them
     assert refused["env_server"]["tls_handshake"] >= 1, refused
