@@ -84,7 +84,9 @@ ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryab
 
 
 def process_names(n_agents: int) -> list[str]:
-    return ["env_server", "topology", *(f"agent_{i}" for i in range(n_agents))]
+    """Every process of a run that can hold a certificate; the live monitor (``python -m monitor``) is one, though a
+    run may have none."""
+    return ["env_server", "topology", *(f"agent_{i}" for i in range(n_agents)), "monitor"]
 
 
 # --- certificates ---------------------------------------------------------------------------------------------
@@ -166,7 +168,28 @@ def ingress_rules(me: str, sender: str, n_agents: int, run: str) -> dict[str, li
     def add(kind: str, *key_exprs: str) -> None:
         allow.setdefault(kind, []).extend(key_exprs)
 
-    if me == "env_server":
+    if sender == "monitor" and me != "monitor":
+        # it only listens: its subscription to the statistics, and (the env server) its ask for the run's settings
+        add("declare_subscriber", keys.monitor_all(run))
+        if me == "env_server":
+            add("query", keys.env_spec(run))
+    elif me == "monitor":
+        # each process's statistics on its own monitor key, its liveliness, and the env server's settings
+        role = {"env_server": ("env", None), "topology": ("topology", None)}.get(
+            sender, ("agent", int(sender.split("_")[1])) if sender in agents else None)
+        if role is not None:
+            add("put", keys.monitor(run, *role))
+            add("liveliness_token", keys.alive(run, *role))
+        if sender == "env_server":
+            add("reply", keys.env_spec(run))
+            add("declare_queryable", keys.env_spec(run))
+            add("declare_subscriber", keys.env_inbox(run))              # route nothing here
+        elif sender == "topology":
+            add("declare_queryable", keys.topology_all(run))
+            add("declare_subscriber", keys.topology_control(run))
+        elif role is not None:
+            add("declare_subscriber", keys.agent_inbox(run, role[1]))
+    elif me == "env_server":
         if sender in agents:
             i = int(sender.split("_")[1])
             add("put", keys.env_action(run, i), keys.env_ready(run, i))
@@ -224,13 +247,22 @@ def own_name_traffic(sender: str, run: str) -> dict[str, list[str]]:
     wants); they match no subscriber or queryable there and are dropped without harm. Accepting them keeps the
     refusal counts of an honest run at zero, so that each counted refusal is someone speaking in another's
     name or beyond its role."""
+    # (the publisher of a process's statistics asks every peer whether it subscribes: a matching interest, which an
+    # ACL takes for a subscription declared on that key)
     if sender == "env_server":
-        return {"put": [keys.agent_step(run, "*"), keys.agent_control(run, "*"), keys.topology_control(run)]}
+        return {"put": [keys.agent_step(run, "*"), keys.agent_control(run, "*"), keys.topology_control(run),
+                        keys.monitor(run, "env")],
+                "declare_subscriber": [keys.monitor(run, "env")]}
+    if sender == "topology":
+        return {"put": [keys.monitor(run, "topology")], "declare_subscriber": [keys.monitor(run, "topology")]}
     if sender.startswith("agent_"):
         j = int(sender.split("_")[1])
         return {"put": [keys.agent_params(run, "*", j), keys.agent_verdict(run, "*", j), keys.env_action(run, j),
-                        keys.env_ready(run, j)],
-                "query": [keys.topology_round(run, "*", j), keys.env_spec(run)]}
+                        keys.env_ready(run, j), keys.monitor(run, "agent", j)],
+                "query": [keys.topology_round(run, "*", j), keys.env_spec(run)],
+                "declare_subscriber": [keys.monitor(run, "agent", j)]}
+    if sender == "monitor":
+        return {"query": [keys.env_spec(run)]}
     return {}
 
 

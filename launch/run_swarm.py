@@ -450,14 +450,13 @@ def main(argv: list[str] | None = None) -> int:
     log.info("run %s: %s, %d agents on %s for %d episodes -> %s%s", run.run_id, sections["learner"].algo,
              run.n_agents, run.task, run.episodes, out, " (resumed)" if run.resume else "")
     started = time.monotonic()
-    swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized)
+    watch = secure.LogWatch(out) if sections["security"].mode == "tls" else None
+    swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized,
+                  watch=watch)
     monitor = None
     if args.monitor is not None:
         monitor = MonitorChild(out, run.run_id, sections["net"], args.monitor, swarm.env, str(ROOT))
         log.info("monitor: %s", monitor.url)
-    watch = secure.LogWatch(out) if sections["security"].mode == "tls" else None
-    swarm = Swarm(out, config, args.roles, args.agent_list, central=not algo(sections["learner"].algo).decentralized,
-                  watch=watch)
     faults_log = FaultLog(out)
     injector = FaultInjector(swarm, args.faults, faults_log)
     supervisor = Supervisor(swarm, faults_log, args.max_restarts, args.restart_backoff_s, args.restart_backoff_max_s)

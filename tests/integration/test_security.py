@@ -47,6 +47,7 @@ import pytest
 from security.intruders import Intruder, listening_ports, peer_config, tls_client, wait_until
 from swarm_helpers import (FAST, LAUNCHER, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file,
                            wait_rows)
+from monitor_helpers import env_points, wait_state
 from launch.make_certs import common_name, make_leaf, make_self_signed, process_names, write_run_certs
 from launch.run_swarm import free_port
 from swarm_proto import keys
@@ -301,13 +302,26 @@ def test_secure_run_from_any_folder_refuses_and_counts_every_forgery(tmp_path):
         return peer_config([f"tls/127.0.0.1:{p}" for p in ports],
                            tls_client(certs / "ca.pem", certs / "agent_1.key", certs / "agent_1.pem"))
 
-    rid, outsider_peers, counts = _run_attacked(out, ["--secure"], outsiders, insider, on_start, cwd=elsewhere)
+    monitor_port = free_port()
+
+    def on_start_with_monitor(ports):
+        on_start(ports)
+        # the live monitor is one more process of the secure run, with its own certificate: it hears every
+        # process's statistics (and its refusals, if the ACL denied it anything, would break the bounds below)
+        base = f"http://127.0.0.1:{monitor_port}"
+        def heard_all(st):
+            return st["run"]["n_agents"] == N_AGENTS and env_points(st) >= 1 and all(
+                st["series"].get(f"agent_{k}", {}).get("episode") for k in range(N_AGENTS))
+        wait_state(base, heard_all, None, 60, "every process's rows at the monitor in the secure mode")
+
+    rid, outsider_peers, counts = _run_attacked(out, ["--secure", "--monitor", str(monitor_port)], outsiders, insider,
+                                                on_start_with_monitor, cwd=elsewhere)
     _check(out, rid, outsider_peers, counts)
 
     # refused, and counted where the operator sees it: each receiver's ACL dropped at least what was sent to it
     refused = json.loads((out / "refused.json").read_text())
     print(f"refused: {json.dumps(refused)}")
-    assert sorted(refused) == sorted(process_names(N_AGENTS)), refused
+    assert sorted(refused) == sorted(n for n in process_names(N_AGENTS) if n != "monitor"), refused
     sent_to = {"env_server": 3 * ROUNDS,     # an Action and garbage as agent 2, a Ready as agent 2
                "agent_0": 5 * ROUNDS,        # stop to all, stop to 0, a Step, a Verdict and Parameters as agent 2
                "agent_1": ROUNDS, "agent_2": ROUNDS}     # stop to all
