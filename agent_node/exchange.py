@@ -25,6 +25,9 @@ from agent_node.consensus import mix
 from swarm_proto.messages import Params, ProtocolError, Reject, RejectCounter, check_shape, encode
 
 
+LAMBDA_ROUNDING = 1e-5   # relative slack above λ_max for float32 rounding of mixed values
+
+
 @dataclass
 class RoundReport:
     """What one round did, for the agent's CSV row."""
@@ -54,7 +57,8 @@ def check_params(params: Params, round_k: int, shapes: dict[str, tuple], max_nor
     for name, arr in params.tensors.items():
         check_shape(arr, shapes[name], name)
     lam = params.tensors.get("lambda")
-    if lam is not None and not all(0.0 <= float(v) <= lambda_max for v in lam):
+    # (a mix of values in [0, λ_max] stays there, but float32 rounding can put it a few ulps above λ_max)
+    if lam is not None and not all(0.0 <= float(v) <= lambda_max * (1 + LAMBDA_ROUNDING) for v in lam):
         raise ProtocolError(Reject.RANGE, f"λ = {lam.tolist()} outside [0, {lambda_max:g}]")
     for name, arr in params.tensors.items():
         norm = float(np.linalg.norm(arr))

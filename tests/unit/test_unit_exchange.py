@@ -18,10 +18,11 @@ def test_good_parameters_pass():
     assert set(check_params(params(), 5, SHAPES, 100.0)) == {"actor", "critic_r"}
 
 
-@pytest.mark.parametrize("lam, ok", [(0.0, True), (1.65, True), (10.0, True), (10.01, False), (777.0, False),
-                                     (-0.5, False)])
+@pytest.mark.parametrize("lam, ok", [(0.0, True), (1.65, True), (10.0, True), (10.00005, True), (10.01, False),
+                                     (777.0, False), (-0.5, False)])
 def test_a_neighbours_lambda_must_lie_in_the_projection_set(lam, ok):
-    # λ_max = 10: Γ_λ projects onto [0, 10], so no honest agent serves λ outside it (issue 20: λ = 777 spread)
+    # λ_max = 10: Γ_λ projects onto [0, 10], so no honest agent serves λ outside it (issue 20: λ = 777 spread); a
+    # float32 mix of values at λ_max can land a few ulps above it (100.0000076 seen at λ_max = 100): 1e-5 of slack
     shapes = {**SHAPES, "lambda": (1,)}
     p = Params(round=5, tensors={**params().tensors, "lambda": np.array([lam], np.float32)})
     if ok:
