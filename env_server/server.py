@@ -204,7 +204,7 @@ class EnvServer:
         too_large = check_ready_report(msg)
         if msg.episode <= self.counted.get(agent, -1):
             return
-        if too_large:   # counted once per report the barrier uses; the figures are left out of metrics.csv
+        if too_large:   # counted once per such report received (it is put again every second until its episode starts)
             self.rejects.add(ProtocolError(Reject.RANGE, f"agent {agent}'s {too_large[0]} = "
                                                          f"{msg.stats[too_large[0]]:.3g} left out of the metrics"))
             msg = dataclasses.replace(msg, stats={k: v for k, v in msg.stats.items() if k not in too_large})
