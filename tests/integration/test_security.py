@@ -45,8 +45,8 @@ import numpy as np
 import pytest
 
 from security.intruders import Intruder, listening_ports, peer_config, tls_client, wait_until
-from swarm_helpers import (FAST, LAUNCHER, ROOT, config, finish, id_list, launcher_log, rows, swarm, wait_for_file,
-                           wait_rows)
+from swarm_helpers import (FAST, LAUNCHER, ROOT, config, finish, id_list, launcher_log, rows, run, swarm,
+                           wait_for_file, wait_rows)
 from monitor_helpers import env_points, wait_state
 from launch.make_certs import common_name, make_leaf, make_self_signed, process_names, write_run_certs
 from launch.run_swarm import free_port
@@ -61,6 +61,7 @@ EPISODES = 200      # 0.1-0.4 s each on loopback: the attack took episodes 2..66
 CONTROL_PUTS = 3    # garbage the insider may legitimately put on agent/1/action (counted as 'decode' rejects)
 RID = "certs01"     # the run id of the certificates make_certs writes here
 ROUNDS = 5          # how many times the insider sends each forgery
+BIG_BYTES = 70_000_000   # a put above swarm_proto's 64 MiB cap
 
 
 def _make_certs(out: Path, *extra: str) -> Path:
@@ -116,10 +117,10 @@ def test_make_certs_writes_a_ca_certificates_and_loadable_configs(certs, tmp_pat
     assert _openssl("verify", "-CAfile", str(certs / "ca.pem"), str(issued / "agent_0.pem")).returncode == 0
 
 
-def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
+def _attack(out: Path, rid: str, outsiders: dict, insider, big: int = 0, rounds: int = ROUNDS) -> tuple[dict, dict]:
     """Open every intruder (``outsiders``: name -> zenoh.Config; ``insider``: a Config holding agent 1's
-    credentials) against the running swarm, attack, close them all. Returns (peers seen by each outsider, counts
-    of what every intruder received)."""
+    credentials) against the running swarm, attack ``rounds`` times, close them all. ``big``: how many 70 MB puts
+    the insider adds to each of two keys. Returns (peers seen by each outsider, counts of what every intruder received)."""
     intruders: dict[str, Intruder] = {}
     try:
         for name, conf in outsiders.items():
@@ -160,7 +161,7 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
         # dropped locally for want of a route): only the receiving side's ACL can stop it
         for key in forgeries:
             assert ins.matching(key), key
-        for _ in range(ROUNDS):
+        for _ in range(rounds):
             for who in outs:
                 who.put(keys.env_action(rid, 1), b"\x00 garbage from an outsider")
                 who.put(keys.env_action(rid, 1), forged_as_1)
@@ -174,6 +175,9 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
             time.sleep(0.3)
         for _ in range(CONTROL_PUTS):
             ins.put(keys.env_action(rid, 1), b"\x00 garbage agent 1 may send")
+        for _ in range(big):
+            ins.put(keys.env_action(rid, 1), bytes(BIG_BYTES))        # arrives: above the cap, 'too_large'
+            ins.put(keys.agent_params(rid, 0, 2), bytes(BIG_BYTES))   # in agent 2's name: the ACL drops it
         # agent 1's steps reach the insider (positive control); anything forged gets time to land
         wait_until(lambda: ins.counts()["samples"].get(keys.agent_step(rid, 1), 0) > 0, 20,
                    "the insider to receive agent 1's steps")
@@ -184,7 +188,7 @@ def _attack(out: Path, rid: str, outsiders: dict, insider) -> tuple[dict, dict]:
             who.close()
 
 
-def _check(out: Path, rid: str, outsider_peers: dict, counts: dict) -> None:
+def _check(out: Path, rid: str, outsider_peers: dict, counts: dict, big: int = 0) -> None:
     # (a) the secure run trained: every episode logged, every agent took part in every round, with parameters
     metrics = rows(out / "metrics.csv")
     assert [int(r["episode"]) for r in metrics] == list(range(EPISODES))
@@ -209,13 +213,14 @@ def _check(out: Path, rid: str, outsider_peers: dict, counts: dict) -> None:
     # (b) + (c): the env server saw exactly the honest traffic plus the insider's allowed control puts
     env = json.loads((out / "env_server.json").read_text())
     assert set(env["received"]) <= {"action", "ready", "spec", "alive"}, env["received"]
-    assert env["received"]["action"] == N_AGENTS * STEPS * EPISODES + CONTROL_PUTS, env["received"]
+    assert env["received"]["action"] == N_AGENTS * STEPS * EPISODES + CONTROL_PUTS + big, env["received"]
     # every agent's token arrived (again, if a loaded link flapped); a forged token for agent 7 would have been
     # rejected as 'sender' (checked below), so none arrived
     assert env["received"]["alive"] >= N_AGENTS, env["received"]
     assert env["missing_actions"] == 0
     expected_rejects = {k: 0 for k in env["rejects"]}
     expected_rejects["rejected_decode"] = CONTROL_PUTS
+    expected_rejects["rejected_too_large"] = big
     assert env["rejects"] == expected_rejects, env["rejects"]          # no 'sender', 'stale', 'duplicate' ...
 
     # (b) outsiders never had a link; they received nothing, and no parameters
@@ -229,7 +234,8 @@ def _check(out: Path, rid: str, outsider_peers: dict, counts: dict) -> None:
     assert ins.get(keys.agent_step(rid, 0), 0) == 0 and ins.get(keys.agent_step(rid, 2), 0) == 0, ins
 
 
-def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None, cwd: Path | None = None):
+def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None, cwd: Path | None = None,
+                  big: int = 0, rounds: int = ROUNDS):
     """Start the run (from ``cwd`` with ``--out`` relative to it, if given), attack it once 2 episodes are logged,
     let it finish; the intruders' observations."""
     out_arg = out.relative_to(cwd) if cwd is not None else out
@@ -240,7 +246,7 @@ def _run_attacked(out: Path, flags: list[str], outsiders, insider, on_start=None
         ports = listening_ports(json.loads((out / "pids.json").read_text()).values())
         if on_start is not None:
             on_start(ports)
-        outsider_peers, counts = _attack(out, rid, outsiders(ports), insider(ports))
+        outsider_peers, counts = _attack(out, rid, outsiders(ports), insider(ports), big, rounds)
         after = len(rows(out / "metrics.csv"))
         still_running = proc.poll() is None
         rc = finish(proc)
@@ -337,6 +343,55 @@ def test_secure_run_from_any_folder_refuses_and_counts_every_forgery(tmp_path):
     assert refused["env_server"]["tls_handshake"] >= 1, refused
     assert sum(r["tls_handshake"] for r in refused.values()) >= 3, refused
     assert "refused: env_server acl_denied" in launcher_log(out)
+
+
+def test_a_hostile_client_changes_nothing_but_the_refusal_counts(tmp_path):
+    """Issue 20's live hostile run: during a secure run, agent 1's stolen certificate sends every forgery of the
+    list above 15 times, garbage, and four 70 MB puts, while three clients without a valid certificate knock (about
+    350 messages in all). Every episode's team
+    return and cost and every agent's λ, α and losses equal, to the last digit, those of a clean run of the same
+    seed and certificates; only the rejection and refusal counters differ."""
+    certs = _make_certs(tmp_path / "certs", "--host", "127.0.0.1", "--run-id", RID)
+    flags = ["--certs", str(certs), "--run-id", RID, "--seed", "11"]
+
+    def outsiders(ports):
+        selfsigned = tmp_path / "selfsigned"
+        selfsigned.mkdir(exist_ok=True)
+        make_self_signed(selfsigned, "agent_1", ["127.0.0.1"])
+        tls = {"tcp": None, "tls_no_client_cert": tls_client(certs / "ca.pem"),
+               "tls_self_signed_agent_1": tls_client(certs / "ca.pem", selfsigned / "agent_1.key",
+                                                     selfsigned / "agent_1.pem")}
+        return {name: peer_config([f"{'tcp' if t is None else 'tls'}/127.0.0.1:{p}" for p in ports], t)
+                for name, t in tls.items()}
+
+    def insider(ports):
+        return peer_config([f"tls/127.0.0.1:{p}" for p in ports],
+                           tls_client(certs / "ca.pem", certs / "agent_1.key", certs / "agent_1.pem"))
+
+    attacked, clean = tmp_path / "attacked", tmp_path / "clean"
+    rid, outsider_peers, counts = _run_attacked(attacked, flags, outsiders, insider, big=2, rounds=3 * ROUNDS)
+    sent = sum(c["puts"] for c in counts.values())
+    assert sent >= 300, counts      # a few hundred messages, four of them 70 MB
+    _check(attacked, rid, outsider_peers, counts, big=2)
+    assert run(clean, "--agents", str(N_AGENTS), "--episodes", str(EPISODES), *FAST, *flags) == 0, \
+        launcher_log(clean)
+
+    same = {"metrics.csv": ("team_return", "team_cost", "lambda_mean", "alpha_mean", "loss_critic_r_mean",
+                            "loss_critic_c_mean", "loss_actor_mean", "disagreement")}
+    same.update({f"agent_{i}.csv": ("return", "lambda", "alpha", "loss_critic_r", "loss_critic_c", "loss_actor",
+                                    "loss_dual", "entropy", "neighbours", "received_from") for i in range(N_AGENTS)})
+    for name, columns in same.items():
+        a, b = rows(attacked / name), rows(clean / name)
+        assert len(a) == len(b) == EPISODES, name
+        for ra, rb in zip(a, b):
+            assert [ra[c] for c in columns] == [rb[c] for c in columns], (name, ra["episode"])
+    # the counters are where they differ: the clean run refused nothing and rejected nothing at the env server
+    refused = {run_dir.name: json.loads((run_dir / "refused.json").read_text()) for run_dir in (attacked, clean)}
+    assert not any(n for r in refused["clean"].values() for n in r.values()), refused["clean"]
+    assert refused["attacked"]["agent_0"]["acl_denied"] >= 2 + 5 * 3 * ROUNDS, refused["attacked"]
+    env = {run_dir.name: json.loads((run_dir / "env_server.json").read_text()) for run_dir in (attacked, clean)}
+    assert not any(env["clean"]["rejects"].values()), env["clean"]["rejects"]
+    assert env["attacked"]["rejects"]["rejected_too_large"] == 2, env["attacked"]["rejects"]
 
 
 def test_user_password_run_behind_a_router_keeps_outsiders_and_impostors_out(tmp_path):
