@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import socket
 import subprocess
 import sys
 import time
@@ -12,12 +11,6 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from swarm_helpers import ROOT, rows
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def get_json(base: str, path: str, timeout_s: float = 5.0):

@@ -13,7 +13,8 @@ import time
 
 import pytest
 
-from monitor_helpers import (assert_rows_equal, by_episode, child_pid, env_points, free_port, get_json, read_events,
+from launch.run_swarm import free_port
+from monitor_helpers import (assert_rows_equal, by_episode, child_pid, env_points, get_json, read_events,
                              wait_state)
 from swarm_helpers import FAST, LAUNCHER, ROOT, config, hostile_peer, launcher_log, rows, swarm, wait_rows
 from swarm_proto import keys

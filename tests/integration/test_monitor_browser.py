@@ -13,7 +13,8 @@ import time
 
 import pytest
 
-from monitor_helpers import by_episode, env_points, free_port, standalone_monitor, wait_state
+from launch.run_swarm import free_port
+from monitor_helpers import by_episode, env_points, standalone_monitor, wait_state
 from swarm_helpers import FAST, ROOT, finish, id_list, swarm
 from topology.graph import sample_graph
 
