@@ -21,7 +21,7 @@ from typing import Callable
 
 import numpy as np
 
-from agent_node.consensus import mix
+from swarm_consensus.mixing import mix
 from swarm_proto.messages import Params, ProtocolError, Reject, RejectCounter, check_shape, encode
 
 

@@ -3,7 +3,7 @@
 One ``LinearDPDAC`` is the learner of one agent i. Per on-policy step it does the local halves of (6), (7)
 and (8) (the "tilde" updates); the caller then does the consensus halves by averaging the vectors of
 ``consensus_vectors()`` over the communication graph G_t with the weights W_t of (52) and handing the
-result back with ``load_consensus_vectors()`` (the distributed node does it with ``consensus.mix``, the
+result back with ``load_consensus_vectors()`` (the distributed node does it with ``swarm_consensus.mixing.mix``, the
 in-process study ``launch/toy_study.py`` with W_t @ X).
 
 Model (appendix H, "following Chen et al. (2022)"):

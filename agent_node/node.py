@@ -24,7 +24,7 @@ import torch
 from agent_node import checkpoint
 from agent_node.algorithms import algo
 from agent_node.config import LearnerConfig
-from agent_node.consensus import Sketch
+from swarm_consensus.sketch import Sketch
 from agent_node.csvlog import CsvLog
 from agent_node.exchange import ParameterExchange, RoundReport, poisoned
 from agent_node.factory import TaskMismatch, make_learner

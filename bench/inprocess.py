@@ -3,7 +3,7 @@ thread, with no Zenoh; and micro-measurements of the pieces (env step, actor inf
 consensus arithmetic, message codec, replay memory, checkpoint).
 
 Everything here is the system's own code (``agent_node.learner.Learner``, ``EpisodeReplay``,
-``consensus.mix``, ``topology.graph``, ``swarm_proto.messages``) called directly.
+``swarm_consensus.mixing.mix``, ``swarm_consensus.graph``, ``swarm_proto.messages``) called directly.
 """
 from __future__ import annotations
 
@@ -99,8 +99,8 @@ def play_episode(env, learners, episode: int, seed: int, timing: dict) -> dict:
 def consensus_step(learners, round_k: int, seed: int, density: float) -> None:
     """One synchronous consensus round among in-process learners: G_k = sample_graph(N, k, seed, random,
     density), Metropolis weights, every learner loads the mix of its own and its neighbours' vectors."""
-    from agent_node.consensus import mix
-    from topology.graph import metropolis_weights, neighbours_of, sample_graph
+    from swarm_consensus.mixing import mix
+    from swarm_consensus.graph import metropolis_weights, neighbours_of, sample_graph
     vecs = [lr.consensus_vectors() for lr in learners]
     adj = sample_graph(len(learners), round_k, seed, "random", density)
     w = metropolis_weights(adj)
@@ -236,9 +236,10 @@ def round_compute(n: int, *, task: str, hidden: int, seed: int, density: float =
     """CPU cost of the arithmetic and codec of one agent's round, without transport: consensus_vectors, encode
     of Params, decode+checks of each neighbour's (mean degree), mix, load_consensus_vectors, and the digest
     (Sketch) of the ready report."""
-    from agent_node.consensus import Sketch, mix
+    from swarm_consensus.sketch import Sketch
+    from swarm_consensus.mixing import mix
     from swarm_proto.messages import Params, decode, encode
-    from topology.graph import n_links
+    from swarm_consensus.graph import n_links
     one_thread()
     lr, _, _, _ = one_learner(n, task, hidden, seed)
     degree = max(1, round(2 * n_links(n, density) / n))

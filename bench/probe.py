@@ -14,7 +14,7 @@ before anyone makes them in the system's code (two earlier levers, direct Zenoh 
 actor for acting, were measured here and are now part of the system):
 
 * ``local_topology``: ``AgentNode.neighbours`` computes G_k and the Metropolis weights locally from the pure
-  ``topology.graph`` functions (what a prefetch of the topology answer during the episode would achieve).
+  ``swarm_consensus.graph`` functions (what a prefetch of the topology answer during the episode would achieve).
 
 Times are ``time.monotonic()`` (CLOCK_MONOTONIC, the same clock in every process of the machine), so the
 stamps of different processes can be subtracted. Each instrumented process writes
@@ -124,7 +124,7 @@ def _patch_node(mod) -> None:
 def _lever_local_topology(mod) -> None:
     from swarm_proto.config import RunConfig, read_section
     from swarm_proto.messages import Neighbours
-    from topology.graph import metropolis_weights, neighbours_of, sample_graph
+    from swarm_consensus.graph import metropolis_weights, neighbours_of, sample_graph
     from topology.service import TopologyConfig
 
     def neighbours(self, round_k):

@@ -12,7 +12,7 @@
 * ``gloo``: ``torch.distributed`` (gloo) ``isend``/``irecv`` of the same tensors (one per parameter group) to
   and from each round-k neighbour.
 
-All three use G_k = ``topology.graph.sample_graph(N, k, seed, "random", density)``, and start round k at the
+All three use G_k = ``swarm_consensus.graph.sample_graph(N, k, seed, "random", density)``, and start round k at the
 same scheduled instant in every process (``T0 + k * period``, CLOCK_MONOTONIC). A round's wall time is the
 last process's end minus the scheduled start. Run by ``bench.run``; ``python -m bench.rounds --worker ...``
 is the per-process entry.
@@ -73,7 +73,7 @@ def load_vectors(path: Path, rank: int) -> dict[str, np.ndarray]:
 
 
 def graph(spec: dict, k: int) -> np.ndarray:
-    from topology.graph import sample_graph
+    from swarm_consensus.graph import sample_graph
     return sample_graph(spec["n"], k, spec["seed"], "random", spec["density"])
 
 
@@ -117,9 +117,9 @@ def worker_tcp(spec: dict, rank: int, wd: Path, arithmetic: bool = False) -> Non
     """Raw TCP transport of the encoded Params; with ``arithmetic`` also what a node computes around it: encode
     its own message, decode + shape/norm checks of each neighbour's, the Metropolis mix (Zenoh, the topology
     service and the verdicts left out)."""
-    from agent_node.consensus import mix
+    from swarm_consensus.mixing import mix
     from swarm_proto.messages import Params, decode, encode
-    from topology.graph import metropolis_weights, neighbours_of
+    from swarm_consensus.graph import metropolis_weights, neighbours_of
     n = spec["n"]
     vectors = load_vectors(wd / "vectors.npz", rank)
     payload = encode(Params(round=0, tensors=vectors), spec["run_id"], rank)

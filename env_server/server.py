@@ -28,7 +28,7 @@ import gymnasium
 import numpy as np
 from zenoh import SampleKind
 
-from agent_node.consensus import disagreement
+from swarm_consensus.mixing import disagreement
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, shared_settings
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, check_shape,

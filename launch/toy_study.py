@@ -6,9 +6,9 @@ Variants (all with the same linear model and, except the centralized actor's, th
 ``agent_node.linear``):
 
 * ``dpdac``: decentralized DPDAC, N ``LinearDPDAC`` learners, each updating on its own reward and cost,
-  then one consensus round per iteration over a random graph G_t (``topology.graph.sample_graph``, 18 links
+  then one consensus round per iteration over a random graph G_t (``swarm_consensus.graph.sample_graph``, 18 links
   for N = 10, i.e. density 0.4) with the Metropolis weights (52): x_i <- Σ_j w_t(i, j) x̃_j, i.e. X <- W_t X
-  (the same average ``agent_node.consensus.mix`` computes in the distributed node);
+  (the same average ``swarm_consensus.mixing.mix`` computes in the distributed node);
 * ``centralized``: one ``CentralizedLinearDPDAC`` acting for every agent on the team-mean reward and cost,
   with its own actor step size ``--central-lr-actor`` (default 0.005, a quarter of the decentralized 0.02):
   its single Adam step on the full shared-policy score moves θ faster than the network average of N agents'
@@ -41,7 +41,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 
 from agent_node.linear import CentralizedLinearDPDAC, LinearConfig, LinearDPDAC  # noqa: E402
 from swarm_tasks import make_env, optimal_reward  # noqa: E402
-from topology.graph import metropolis_weights, n_links, sample_graph  # noqa: E402
+from swarm_consensus.graph import metropolis_weights, n_links, sample_graph  # noqa: E402
 
 VARIANTS = ("dpdac", "centralized", "unconstrained")
 LABELS = {"dpdac": "DPDAC (decentralized, ours)", "centralized": "centralized DPDAC",

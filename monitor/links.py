@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from topology.graph import metropolis_weights, sample_graph
+from swarm_consensus.graph import metropolis_weights, sample_graph
 
 STATUSES = ("mixed", "one_way", "dropped_by_peer", "failed", "injected")
 

@@ -22,7 +22,7 @@ from swarm_proto.messages import Control, Neighbours, ProtocolError, Reject, Rej
 from swarm_proto.net import NetConfig
 from swarm_transport import Inbox, exit_process, open_session
 from swarm_transport.stats import StatsPublisher
-from topology.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
+from swarm_consensus.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
 
 log = logging.getLogger("topology")
 MONITOR_EVERY_S = 2.0   # how often the service's counters go to the monitor key (it has no episodes of its own)

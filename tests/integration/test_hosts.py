@@ -30,7 +30,7 @@ import pytest
 
 from netns import HostRun, Network, NamespacesUnavailable, launchers
 from swarm_helpers import FAST, ROOT, config, id_list, rows
-from topology.graph import sample_graph
+from swarm_consensus.graph import sample_graph
 
 N_AGENTS = 3
 AGENTS_ON = {"b": [0, 1], "c": [2]}

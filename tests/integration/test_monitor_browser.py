@@ -16,7 +16,7 @@ import pytest
 from launch.run_swarm import free_port
 from monitor_helpers import by_episode, env_points, standalone_monitor, wait_state
 from swarm_helpers import FAST, ROOT, finish, id_list, swarm
-from topology.graph import sample_graph
+from swarm_consensus.graph import sample_graph
 
 N, EPISODES, SEED, FAILURE_RATE = 3, 8, 0, 0.4   # seed 0: the last round keeps 2 of the 3 links
 ARTIFACTS = ROOT / "test-artifacts"

@@ -3,7 +3,7 @@ compares the same algorithm, not a cheaper one.
 
 A real 3-agent run (real processes, real Zenoh on loopback, no faults, generous timeouts) against the benchmark's
 reference (``bench/inprocess.py``: the same env, N learners one after another in one process, a consensus round
-per episode with ``consensus.mix``), both from the run's own config.json and seed. After 10 training iterations
+per episode with ``swarm_consensus.mixing.mix``), both from the run's own config.json and seed. After 10 training iterations
 every agent's actor, reward and cost critics (with targets) and λ agree with its in-process twin to 1e-5.
 
 What makes them agree to the last bits rather than roughly: every random stream is the learner's own (its actor's

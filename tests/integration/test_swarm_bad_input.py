@@ -17,7 +17,7 @@ from swarm_helpers import (FAST, config, finish, hostile_peer, launcher_log, row
                            wait_rows)
 from swarm_proto import keys
 from swarm_proto.messages import SCHEMA_VERSION, Action, Control, Params, Ready, Step, encode
-from topology.graph import sample_graph
+from swarm_consensus.graph import sample_graph
 
 pytestmark = pytest.mark.timeout(300)
 EPISODES = 60

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from swarm_helpers import FAST, config, id_list, launcher_log, rows, run
-from topology.graph import metropolis_weights, sample_graph
+from swarm_consensus.graph import metropolis_weights, sample_graph
 
 pytestmark = pytest.mark.timeout(300)
 

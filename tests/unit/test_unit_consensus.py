@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from agent_node.consensus import Sketch, disagreement, mix
-from topology.graph import metropolis_weights, neighbours_of
+from swarm_consensus.sketch import Sketch
+from swarm_consensus.mixing import disagreement, mix
+from swarm_consensus.graph import metropolis_weights, neighbours_of
 
 
 def _path3_weights():

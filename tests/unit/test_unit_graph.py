@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from topology.graph import metropolis_weights, n_links, neighbours_of, sample_graph
+from swarm_consensus.graph import metropolis_weights, n_links, neighbours_of, sample_graph
 
 
 def _adj(n, edges):

@@ -13,7 +13,7 @@ from monitor.links import round_links
 from monitor.state import MonitorState
 from swarm_proto import keys
 from swarm_proto.messages import Stats, encode
-from topology.graph import metropolis_weights, sample_graph
+from swarm_consensus.graph import metropolis_weights, sample_graph
 
 RUN = "mon-1"
 SETTINGS = {"run": {"n_agents": 4, "episodes": 10, "seed": 3, "task": "formation"},
