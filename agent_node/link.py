@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 from zenoh.shm import GarbageCollect, ShmProvider
 
+from agent_node.exits import Stopped
 from swarm_proto import keys
 from swarm_proto.messages import (Action, Control, Params, ProtocolError, Ready, Reject, RejectCounter, Step, Verdict,
                                   check_index, check_shape, decode, encode)
@@ -31,19 +32,6 @@ from swarm_transport.mailbox import SAMPLE
 log = logging.getLogger("agent")
 MAX_EARLY = 8   # parameter pushes and verdicts kept per sender for rounds not yet begun, at most
 MAX_LATER_STARTS = 64  # first Steps (t = 0) kept of episodes beyond the next one (a paused agent rejoins at one)
-
-
-class Stopped(Exception):
-    """The run is over (stop command, SIGTERM) or a peer we cannot do without is gone."""
-
-
-class Unrecoverable(Stopped):
-    """This agent cannot take part in this run however often it is started (settings that differ from the env
-    server's, another N, a task its algorithm cannot learn, a checkpoint it cannot read): exit status
-    EXIT_UNRECOVERABLE, which the launcher's supervisor does not restart."""
-
-
-EXIT_UNRECOVERABLE = 3
 
 
 class AgentLink:

@@ -28,7 +28,8 @@ from swarm_consensus.sketch import Sketch
 from agent_node.csvlog import CsvLog
 from agent_node.exchange import ParameterExchange, RoundReport, poisoned
 from agent_node.factory import TaskMismatch, make_learner
-from agent_node.link import EXIT_UNRECOVERABLE, AgentLink, Stopped, Unrecoverable
+from agent_node.exits import EXIT_UNRECOVERABLE, Stopped, Unrecoverable
+from agent_node.link import AgentLink
 from agent_node.replay import EpisodeReplay
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, settings_differences, shared_settings

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from bench.common import med, one_thread, stats
+from swarm_tasks.contract import all_agents, make_task, reset_seed, stack_observations, step_costs, step_rewards
 
 now = time.perf_counter
 EPISODE_LENGTH = 25
@@ -65,11 +66,8 @@ def play_episode(env, learners, episode: int, seed: int, timing: dict) -> dict:
     from its own observation (``Learner.act``), then the env steps; the reset seed is the env server's."""
     agents = env.possible_agents
     t0 = now()
-    obs, _ = env.reset(seed=int(np.random.SeedSequence([seed, episode]).generate_state(1)[0]))
-
-    def stacked(o):
-        return np.stack([np.asarray(o[a], np.float32).reshape(-1) for a in agents])
-    o = stacked(obs)
+    obs, _ = env.reset(seed=reset_seed(seed, episode))
+    o = stack_observations(obs, agents)
     timing["reset"].append(now() - t0)
     obs_l, act_l, rew_l, cost_l, term_l = [o], [], [], [], []
     for t in range(EPISODE_LENGTH):
@@ -81,14 +79,14 @@ def play_episode(env, learners, episode: int, seed: int, timing: dict) -> dict:
         tc = now()
         timing["act_all"].append(tb - ta)
         timing["env_step"].append(tc - tb)
-        o = stacked(obs)
+        o = stack_observations(obs, agents)
         obs_l.append(o)
         act_l.append(joint)
-        rew_l.append([float(rew.get(a, 0.0)) for a in agents])
-        cost_l.append([float(infos.get(a, {}).get("cost", 0.0)) for a in agents])
-        terminated = bool(term) and all(term.values())
+        rew_l.append(step_rewards(rew, agents))
+        cost_l.append(step_costs(infos, agents))
+        terminated = all_agents(term)
         term_l.append(terminated)
-        if terminated or (bool(trunc) and all(trunc.values())):
+        if terminated or all_agents(trunc):
             break
     timing["episode"].append(now() - t0)
     timing["steps"].append(len(act_l))
@@ -119,10 +117,9 @@ def training_iteration(n: int, *, task: str, hidden: int, seed: int, iterations:
     give the step loop. With the same seed this computes what the swarm computes (tests/integration/
     test_same_numbers.py)."""
     from agent_node.replay import EpisodeReplay
-    from swarm_tasks import make_env
     one_thread()
     learners, cfg, obs_dim, act_dim = make_learners(n, task, hidden, seed)
-    env = make_env(task, n_agents=n, max_cycles=EPISODE_LENGTH)
+    env = make_task(task, n, EPISODE_LENGTH)
     replays = [EpisodeReplay(cfg.buffer_size, EPISODE_LENGTH, n, obs_dim, act_dim) for _ in range(n)]
     rngs = [np.random.default_rng([seed, 1000 + i + 1]) for i in range(n)]   # AgentNode's sampling rng
     play_t = {k: [] for k in ("reset", "act_all", "env_step", "episode", "steps")}

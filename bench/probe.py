@@ -125,7 +125,7 @@ def _lever_local_topology(mod) -> None:
     from swarm_proto.config import RunConfig, read_section
     from swarm_proto.messages import Neighbours
     from swarm_consensus.graph import metropolis_weights, neighbours_of, sample_graph
-    from topology.service import TopologyConfig
+    from topology.config import TopologyConfig
 
     def neighbours(self, round_k):
         cfg = STATE.get("topology_cfg")

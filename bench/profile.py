@@ -19,7 +19,7 @@ AGENT_PHASES = (("episode (acting)", "AgentNode.run_episode"), ("train", "AgentN
                 ("zenoh callback threads", "Thread.run"), ("zenoh callback threads", "Thread._bootstrap"))
 ENV_PHASES = (("play: gather actions", "EnvServer.gather"), ("play: env.step", "timed_step"),
               ("play: other", "EnvServer.play_episode"), ("barrier", "EnvServer.barrier"),
-              ("summarise", "EnvServer.summarise"), ("zenoh callback threads", "Thread.run"),
+              ("summarise", "Summary.summarise"), ("zenoh callback threads", "Thread.run"),
               ("zenoh callback threads", "Thread._bootstrap"))
 OPS = (("torch: actor forward (act)", "Learner.act"), ("torch: gradient step", "Learner.update"),
        ("replay sample", "EpisodeReplay.sample"), ("consensus mix", "mix"),
@@ -28,7 +28,7 @@ OPS = (("torch: actor forward (act)", "Learner.act"), ("torch: gradient step", "
        ("msgpack decode", "decode_any_sender"), ("zenoh put (native)", "_Session.put"),
        ("zenoh get (native)", "Session.get"), ("thread start (get callback)", "Thread.start"),
        ("queue / condition wait", "Condition.wait"), ("queue / condition wait", "Queue.get"),
-       ("env.step (task)", "timed_step"), ("stack observations", "EnvServer.stacked"),
+       ("env.step (task)", "timed_step"), ("stack observations", "stack_observations"),
        ("torch save (checkpoint)", "save"))
 
 

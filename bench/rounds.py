@@ -429,7 +429,7 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
             from agent_node.config import LearnerConfig
             from swarm_proto.config import RunConfig, write_config
             from swarm_proto.net import NetConfig
-            from topology.service import TopologyConfig
+            from topology.config import TopologyConfig
             spawn("hub", ["-m", "bench.rounds", "--worker", "hub", "--dir", str(wd)])
             deadline = now() + timeout_s
             while not (wd / "ready_hub").exists():

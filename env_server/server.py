@@ -13,22 +13,20 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import importlib
 import json
 import logging
 import os
-import re
 import signal
 import time
 from collections import Counter
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import gymnasium
 import numpy as np
 from zenoh import SampleKind
 
-from swarm_consensus.mixing import disagreement
+from env_server.config import EnvConfig
+from env_server.metrics import Summary, check_ready_report, count_rows, read_header
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, shared_settings
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, check_shape,
@@ -37,6 +35,8 @@ from swarm_proto.net import Deadline, NetConfig
 from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session
 from swarm_transport.mailbox import SAMPLE
 from swarm_transport.stats import StatsPublisher
+from swarm_tasks.contract import (all_agents, make_task, reset_seed, stack_observations, step_costs,
+                                  step_rewards)
 
 log = logging.getLogger("env")
 # Per-step messages may be dropped when one agent's link is congested: the step clock must never wait on a frozen
@@ -44,80 +44,12 @@ log = logging.getLogger("env")
 PER_STEP = DROP
 
 
-@dataclass
-class EnvConfig:
-    """What the env server serves."""
-
-    task_kwargs: str = field(default="", metadata={"help": "extra task arguments, e.g. 'size=0.05,max_cycles=25'"})
-
-
-def count_rows(path: Path) -> int:
-    if not path.exists():
-        return 0
-    with open(path, newline="") as fh:
-        return max(0, sum(1 for _ in csv.reader(fh)) - 1)
-
-
-MAX_STATS = 64                      # scalar figures in one ready report, at most
-STAT_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
-MAX_STAT = 1e12                     # |value| of a reported figure, at most
-MAX_DIGEST = 65536                  # entries of a ready report's parameter sketch, at most
-
-
-def check_ready_report(msg: Ready) -> list[str]:
-    """A ready report's stats and digest are shown in metrics.csv: a bounded number of named figures and a flat
-    float32 sketch, or a counted rejection. Returns the names of figures too large to show (|value| > MAX_STAT): the
-    report itself stands, since an honest agent whose critic diverged reports such a loss, and refusing its report
-    would hold every episode's barrier for its timeout."""
-    if len(msg.stats) > MAX_STATS:
-        raise ProtocolError(Reject.RANGE, f"{len(msg.stats)} stats > {MAX_STATS}")
-    for name in msg.stats:
-        if not STAT_NAME.fullmatch(name):
-            raise ProtocolError(Reject.RANGE, f"stat name {name[:70]!r}")
-    if msg.digest.ndim != 1 or not 1 <= msg.digest.size <= MAX_DIGEST:
-        raise ProtocolError(Reject.SHAPE, f"digest of shape {msg.digest.shape}")
-    check_shape(msg.digest, msg.digest.shape, "digest")   # float32
-    return [name for name, value in msg.stats.items() if abs(value) > MAX_STAT]
-
-
-def read_header(path: Path) -> list[str]:
-    with open(path, newline="") as fh:
-        return next(csv.reader(fh))
-
-
-def parse_task_kwargs(text: str) -> dict:
-    out = {}
-    for part in filter(None, (p.strip() for p in text.split(","))):
-        name, eq, value = part.partition("=")
-        if not eq:
-            raise ValueError(f"task argument {part!r} is not name=value")
-        for conv in (int, float):
-            try:
-                out[name] = conv(value)
-                break
-            except ValueError:
-                continue
-        else:
-            out[name] = {"true": True, "false": False}.get(value.lower(), value)
-    return out
-
-
-def make_task(run: RunConfig, env_cfg: EnvConfig):
-    """A built-in task by name, or any ParallelEnv from ``package.module:factory``."""
-    kwargs = dict(n_agents=run.n_agents, max_cycles=run.episode_length, **parse_task_kwargs(env_cfg.task_kwargs))
-    if ":" in run.task:
-        module, _, factory = run.task.partition(":")
-        return getattr(importlib.import_module(module), factory)(**kwargs)
-    from swarm_tasks import make_env
-    return make_env(run.task, **kwargs)
-
-
 class EnvServer:
     def __init__(self, run: RunConfig, net: NetConfig, env_cfg: EnvConfig, env=None, settings: dict | None = None):
         """``settings``: the run's shared settings (``shared_settings(config.json)``), sent to joining agents."""
         self.run, self.net, self.rid = run, net, run.run_id
         self.settings_json = json.dumps(settings, sort_keys=True) if settings else ""
-        self.env = env if env is not None else make_task(run, env_cfg)
+        self.env = env if env is not None else make_task(run.task, run.n_agents, run.episode_length, env_cfg.task_kwargs)
         self.agents = list(self.env.possible_agents)
         if len(self.agents) != run.n_agents:
             raise ValueError(f"task has {len(self.agents)} agents, run has {run.n_agents}")
@@ -134,7 +66,7 @@ class EnvServer:
         self.received = Counter()          # messages received per kind, to show nothing else ever arrives
         self.max_payload = 0
         self.missing_actions = 0
-        self.digest0: np.ndarray | None = None
+        self.summary = Summary(run.n_agents)
 
     # --- inbound ------------------------------------------------------------------------------------------
     def pump(self, timeout_s: float) -> None:
@@ -298,9 +230,6 @@ class EnvServer:
     def env_action(self, action: np.ndarray):
         return int(action[0]) if self.n_actions else action
 
-    def stacked(self, obs: dict) -> np.ndarray:
-        return np.stack([np.asarray(obs[a], np.float32).reshape(-1) for a in self.agents])
-
     def publish(self, episode: int, t: int, obs: np.ndarray, joint: np.ndarray | None, rewards, costs, done: bool,
                 terminated: bool) -> None:
         """One Step per agent, on its own key, with its own reward and cost (one frame laid out for all N)."""
@@ -309,10 +238,10 @@ class EnvServer:
             pub.put(frame)
 
     def play_episode(self, episode: int) -> dict:
-        obs, _ = self.env.reset(seed=int(np.random.SeedSequence([self.run.seed, episode]).generate_state(1)[0]))
+        obs, _ = self.env.reset(seed=reset_seed(self.run.seed, episode))
         self.clock = (episode, 0)
         n = self.run.n_agents
-        self.publish(episode, 0, self.stacked(obs), None, [0.0] * n, [0.0] * n, False, False)
+        self.publish(episode, 0, stack_observations(obs, self.agents), None, [0.0] * n, [0.0] * n, False, False)
         returns = np.zeros(n)
         costs = np.zeros(n)
         missing = 0
@@ -321,14 +250,14 @@ class EnvServer:
             joint, miss = self.gather(episode, t)
             missing += miss
             obs, rew, term, trunc, infos = self.env.step({a: self.env_action(joint[i]) for i, a in enumerate(self.agents)})
-            r = [float(rew.get(a, 0.0)) for a in self.agents]
-            c = [float(infos.get(a, {}).get("cost", 0.0)) for a in self.agents]
+            r = step_rewards(rew, self.agents)
+            c = step_costs(infos, self.agents)
             returns += r
             costs += c
-            terminated = bool(term) and all(term.values())
-            done = terminated or t + 1 == self.run.episode_length or (bool(trunc) and all(trunc.values()))
+            terminated = all_agents(term)
+            done = terminated or t + 1 == self.run.episode_length or all_agents(trunc)
             self.clock = (episode, t + 1)
-            self.publish(episode, t + 1, self.stacked(obs), joint, r, c, done, terminated)
+            self.publish(episode, t + 1, stack_observations(obs, self.agents), joint, r, c, done, terminated)
             if done:
                 break
         for slot in [s for s in self.actions if s[:2] <= (episode, t)]:
@@ -385,7 +314,7 @@ class EnvServer:
                     reports = self.barrier(episode + 1, self.net.barrier_timeout_s)
                     if self.stopping:
                         break
-                    row.update(self.summarise(reports, t1 - t0, time.monotonic() - t0))
+                    row.update(self.summary.summarise(reports, t1 - t0, time.monotonic() - t0, self.rejects.total()))
                     if writer is None:
                         writer = csv.DictWriter(fh, fieldnames=list(row), extrasaction="ignore")
                         writer.writeheader()
@@ -418,34 +347,6 @@ class EnvServer:
             if self.mailbox is not None:
                 self.mailbox.close()
             self.session.close()
-
-    def summarise(self, reports: dict[int, Ready], play_s: float, total_s: float) -> dict:
-        row = {"agents_ready": len(reports), "play_s": play_s, "episode_s": total_s}
-        stats = [r.stats for r in reports.values()]
-        for name in ("lambda", "alpha", "loss_critic_r", "loss_critic_c", "loss_actor", "round_s", "train_s"):
-            values = [s[name] for s in stats if name in s]
-            row[f"{name}_mean"] = float(np.mean(values)) if values else ""
-        for i in range(self.run.n_agents):
-            s = reports[i].stats if i in reports else {}
-            row[f"lambda_{i}"] = s.get("lambda", "")
-            row[f"alpha_{i}"] = s.get("alpha", "")
-        digests = [r.digest for r in reports.values()]
-        same = bool(digests) and len({d.shape for d in digests}) == 1
-        row["disagreement"] = disagreement(np.stack(digests)) if same else ""
-        # drift of the network average (meaningful with learning off): sketches are linear, so the mean of the
-        # sketches is the sketch of the mean
-        if same and len(digests) == self.run.n_agents:
-            mean = np.mean(digests, axis=0)
-            if self.digest0 is None:
-                self.digest0 = mean
-            row["average_drift"] = float(np.linalg.norm(mean - self.digest0) / max(np.linalg.norm(self.digest0), 1e-12))
-        else:
-            row["average_drift"] = ""
-        row["neighbours_missing"] = sum(s.get("neighbours_missing", 0) for s in stats)
-        row["agent_rejects"] = sum(s.get("rejected", 0) for s in stats)
-        row["env_rejects"] = self.rejects.total()
-        return row
-
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m env_server", description=__doc__)

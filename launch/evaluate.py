@@ -5,7 +5,7 @@
 The learners are rebuilt as the agent nodes build them (``agent_node/node.py``, ``AgentNode.build``): their
 settings from RUN_DIR/config.json, which learners exist from RUN_DIR/models/*.json, their parameters from
 RUN_DIR/checkpoints/<name>.pt (``torch.load(weights_only=True)``), network sizes from the task built with
-``swarm_tasks.make_env``. Each agent acts with its own actor, deterministically (the tanh of the Gaussian's
+``swarm_tasks.contract.make_task``. Each agent acts with its own actor, deterministically (the tanh of the Gaussian's
 mean). K episodes are played, episode k on the reset seed ``SeedSequence([run seed, EVAL_SEED_BASE + k])``,
 so they never repeat a training episode's start (training episode e uses ``[run seed, e]``).
 
@@ -41,6 +41,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 from agent_node.algorithms import algo  # noqa: E402
 from agent_node.config import LearnerConfig  # noqa: E402
 from swarm_proto.config import RunConfig, read_section  # noqa: E402
+from swarm_tasks.contract import make_task, reset_seed, stack_observations, step_costs, step_rewards  # noqa: E402
 
 EVAL_SEED_BASE = 1_000_000_000
 TRAIN_TAIL = 10   # training episodes the report compares with
@@ -51,16 +52,9 @@ class EvalError(Exception):
     """A run folder that cannot be evaluated (the message is the one line shown)."""
 
 
-def parse_task_kwargs(text: str) -> dict:
-    """The env server's own parser of ``--task-kwargs`` (imported only when there are any)."""
-    if not text.strip():
-        return {}
-    from env_server.server import parse_task_kwargs as parse
-    return parse(text)
-
-
 def episode_seed(run_seed: int, k: int) -> int:
-    return int(np.random.SeedSequence([run_seed, EVAL_SEED_BASE + k]).generate_state(1)[0])
+    """The reset seed of evaluation episode k: the task contract's seed of episode EVAL_SEED_BASE + k."""
+    return reset_seed(run_seed, EVAL_SEED_BASE + k)
 
 
 class TeamPolicy:
@@ -83,11 +77,10 @@ class TeamPolicy:
         if self.spec.linear:
             from agent_node.linear import LinearConfig
             self.linear_cfg = read_section(cfg_path, "linear", LinearConfig)
-        from swarm_tasks import make_env
         try:
-            self.env = make_env(self.run.task, n_agents=self.run.n_agents, max_cycles=self.run.episode_length,
-                                render_mode=render_mode, **parse_task_kwargs(env_section.get("task_kwargs", "")))
-        except (ValueError, TypeError) as err:
+            self.env = make_task(self.run.task, self.run.n_agents, self.run.episode_length,
+                                 env_section.get("task_kwargs", ""), render_mode=render_mode)
+        except (ValueError, TypeError, ImportError, AttributeError) as err:
             raise EvalError(f"{cfg_path}: cannot build task {self.run.task!r}: {err}") from None
         first = self.env.possible_agents[0]
         self.obs_dim = int(self.env.observation_space(first).shape[0])
@@ -157,7 +150,7 @@ class TeamPolicy:
         return actor.actors[j] if hasattr(actor, "actors") else actor
 
     def stack(self, observations: dict) -> np.ndarray:
-        return np.stack([np.asarray(observations[a], np.float32).reshape(-1) for a in self.env.possible_agents])
+        return stack_observations(observations, self.env.possible_agents)
 
     def __call__(self, observations: dict, deterministic: bool = True,
                  visited: list[np.ndarray] | None = None) -> dict:
@@ -182,9 +175,8 @@ def play(policy: TeamPolicy, seed: int, deterministic: bool = True,
     returns, costs = np.zeros(len(names)), np.zeros(len(names))
     while env.agents:
         observations, rewards, _, _, infos = env.step(policy(observations, deterministic, visited))
-        for i, a in enumerate(names):
-            returns[i] += float(rewards.get(a, 0.0))
-            costs[i] += float(infos.get(a, {}).get("cost", 0.0))
+        returns += step_rewards(rewards, names)
+        costs += step_costs(infos, names)
     return float(returns.mean()), float(costs.mean())
 
 

@@ -34,8 +34,9 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 
 from agent_node.algorithms import algo  # noqa: E402
 from agent_node.config import LearnerConfig  # noqa: E402
-from agent_node.link import EXIT_UNRECOVERABLE  # noqa: E402
-from env_server.server import EnvConfig, count_rows  # noqa: E402
+from agent_node.exits import EXIT_UNRECOVERABLE  # noqa: E402
+from env_server.config import EnvConfig  # noqa: E402
+from env_server.metrics import count_rows  # noqa: E402
 from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
 from launch import secure  # noqa: E402
@@ -43,7 +44,7 @@ from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
 from monitor.child import MonitorChild, claim_port, http_port  # noqa: E402
 from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
 from swarm_proto.net import NetConfig  # noqa: E402
-from topology.service import TopologyConfig  # noqa: E402
+from topology.config import TopologyConfig  # noqa: E402
 
 log = logging.getLogger("run_swarm")
 SECTIONS = {"run": RunConfig, "net": NetConfig, "env": EnvConfig, "topology": TopologyConfig,

@@ -11,7 +11,6 @@ import os
 import signal
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,24 +21,11 @@ from swarm_proto.messages import Control, Neighbours, ProtocolError, Reject, Rej
 from swarm_proto.net import NetConfig
 from swarm_transport import Inbox, exit_process, open_session
 from swarm_transport.stats import StatsPublisher
-from swarm_consensus.graph import GRAPH_MODES, metropolis_weights, neighbours_of, sample_graph
+from swarm_consensus.graph import metropolis_weights, neighbours_of, sample_graph
+from topology.config import TopologyConfig
 
 log = logging.getLogger("topology")
 MONITOR_EVERY_S = 2.0   # how often the service's counters go to the monitor key (it has no episodes of its own)
-
-
-@dataclass
-class TopologyConfig:
-    """The communication graph G_k of each consensus round."""
-
-    graph: str = field(default="random", metadata={"help": "random (density of all links), all, none",
-                                                   "choices": GRAPH_MODES})
-    density: float = field(default=0.4, metadata={"help": "fraction of all N(N-1)/2 links per round (paper: 18/45)"})
-    link_failure_rate: float = field(default=0.0, metadata={"help": "each chosen link fails with this probability"})
-
-    def validate(self) -> None:
-        if not 0.0 <= self.density <= 1.0 or not 0.0 <= self.link_failure_rate <= 1.0:
-            raise ValueError("density and link_failure_rate must lie in [0, 1]")
 
 
 class GraphCache:

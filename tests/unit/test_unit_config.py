@@ -206,10 +206,8 @@ def test_task_is_a_builtin_name_or_a_factory_path():
 
 
 def test_env_server_builds_a_task_from_a_factory_path():
-    from env_server.server import EnvConfig, make_task
-    from swarm_proto.config import RunConfig
-    env = make_task(RunConfig(task="swarm_tasks.formation:FormationEnv", n_agents=4, episode_length=7),
-                    EnvConfig(task_kwargs="dim=3"))
+    from swarm_tasks.contract import make_task
+    env = make_task("swarm_tasks.formation:FormationEnv", n_agents=4, episode_length=7, task_kwargs="dim=3")
     assert len(env.possible_agents) == 4 and env.max_cycles == 7
     assert env.action_space("agent_0").shape == (3,)
 

@@ -1,8 +1,8 @@
-"""What the env server takes from a ready report (env_server/server.py: check_ready_report)."""
+"""What the env server takes from a ready report (env_server/metrics.py: check_ready_report)."""
 import numpy as np
 import pytest
 
-from env_server.server import MAX_STAT, check_ready_report
+from env_server.metrics import MAX_STAT, check_ready_report
 from swarm_proto.messages import ProtocolError, Reject, Ready
 
 DIGEST = np.zeros(8, np.float32)
