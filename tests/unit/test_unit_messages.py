@@ -8,6 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from swarm_proto import frames, schema
 from swarm_proto import messages as m
 from swarm_proto.messages import (MAX_MESSAGE_BYTES, MESSAGE_TYPES, SCHEMA_VERSION, Ack, Action, Control, Neighbours,
                                   Params, ProtocolError, Ready, Reject, RejectCounter, Stats, Step, Verdict, check_index,
@@ -309,13 +310,13 @@ def test_step_and_action_travel_as_frames_of_the_documented_layout():
     # header 3 + 1 + 1 + 1, run id 2, fixed fields 4 + 8 + 8 + 1 + 8 + 8 + 2 + 2 + 2 = 43, obs 3*2*4 = 24, joint 24
     assert len(step) == 6 + 2 + 43 + 24 + 24
     assert step[:8] == b"DPF" + bytes([ord("S"), SCHEMA_VERSION, 2]) + b"r1"
-    src, episode, t, flags, reward, cost, n, d, a = m._STEP_FIXED.unpack_from(step, 8)
+    src, episode, t, flags, reward, cost, n, d, a = frames._STEP_FIXED.unpack_from(step, 8)
     assert (src, episode, t, flags, reward, cost, n, d, a) == (-1, 3, 7, 1 | 4, -1.25, 0.5, 3, 2, 2)
     assert step[51:75] == np.arange(6, dtype="<f4").tobytes()
     action = encode(Action(episode=2**40, t=24, action=np.array([0.5, -1.0], np.float32)), run, 4)
     assert len(action) == 6 + 2 + 22 + 8
     assert action[:8] == b"DPFA" + bytes([SCHEMA_VERSION, 2]) + b"r1"
-    assert m._ACTION_FIXED.unpack_from(action, 8) == (4, 2**40, 24, 2)
+    assert frames._ACTION_FIXED.unpack_from(action, 8) == (4, 2**40, 24, 2)
     assert action[30:] == np.array([0.5, -1.0], "<f4").tobytes()
 
 
@@ -470,11 +471,12 @@ float_arrays = st.builds(lambda vals, dt: np.array(vals, dt), st.lists(st.floats
                          st.sampled_from(["<f4", "<f8"]))
 arrays = array_leaves | float_arrays
 KIND_VALUES = {
-    m.INT: st.integers(-(2**63), 2**64 - 1), m.FLOAT: st.floats() | st.integers(-5, 5), m.BOOL: st.booleans(),
-    m.STR: st.text(max_size=8), m.ARRAY: arrays, m.OPT_ARRAY: st.none() | arrays,
-    m.ARRAY_DICT: st.dictionaries(names, arrays | leaves, max_size=3),
-    m.FLOAT_DICT: st.dictionaries(names, st.floats() | leaves, max_size=3),
-    m.INT_LIST: st.lists(st.integers(-3, 3) | leaves, max_size=4),
+    schema.INT: st.integers(-(2**63), 2**64 - 1), schema.FLOAT: st.floats() | st.integers(-5, 5),
+    schema.BOOL: st.booleans(),
+    schema.STR: st.text(max_size=8), schema.ARRAY: arrays, schema.OPT_ARRAY: st.none() | arrays,
+    schema.ARRAY_DICT: st.dictionaries(names, arrays | leaves, max_size=3),
+    schema.FLOAT_DICT: st.dictionaries(names, st.floats() | leaves, max_size=3),
+    schema.INT_LIST: st.lists(st.integers(-3, 3) | leaves, max_size=4),
 }
 
 
@@ -514,7 +516,7 @@ def test_params_travel_as_a_frame_with_a_directory_and_aligned_raw_float32():
     # header 6 + run id 2, src/round/groups 4 + 8 + 1, directory (1 + 5 + 4) + (1 + 6 + 4) = 21: 42 bytes, padded to
     # 44; then 5 + 1 float32
     assert payload[:8] == b"DPFP" + bytes([SCHEMA_VERSION, 2]) + b"r1"
-    assert m._PARAMS_FIXED.unpack_from(payload, 8) == (3, 9, 2)
+    assert frames._PARAMS_FIXED.unpack_from(payload, 8) == (3, 9, 2)
     assert payload[21:31] == b"\x05actor" + (5).to_bytes(4, "little")
     assert payload[31:42] == b"\x06lambda" + (1).to_bytes(4, "little")
     assert payload[42:44] == b"\0\0" and len(payload) == 44 + 24

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from swarm_proto import keys
+from swarm_proto import frames
 from swarm_proto import messages as m
 
 README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
@@ -106,8 +107,8 @@ def _frame_row(part: str) -> list[str]:
     return re.findall(r"\b(i32|i64|u8|u16|u32|f64)\b", row.group(1))
 
 
-@pytest.mark.parametrize("part, fixed", [("header", "<3sBBB"), ("Step", m._STEP_FIXED.format),
-                                         ("Action", m._ACTION_FIXED.format), ("Params", m._PARAMS_FIXED.format)])
+@pytest.mark.parametrize("part, fixed", [("header", "<3sBBB"), ("Step", frames._STEP_FIXED.format),
+                                         ("Action", frames._ACTION_FIXED.format), ("Params", frames._PARAMS_FIXED.format)])
 def test_the_frame_tables_give_the_fixed_fields_of_the_wire_in_order(part, fixed):
     wire = [TYPE_CODES[c] for c in fixed.lstrip("<") if c in TYPE_CODES]
     documented = _frame_row(part)
