@@ -5,8 +5,9 @@ agent per step, store the transitions, do the gradient step(s) of (13)-(16), the
 push the parameters to the round-k neighbours (known since the start of the episode, from the topology service),
 collect theirs and mix (``exchange.ParameterExchange``), and report ready for the next episode.
 
-The parts: ``link`` (the wire: mailbox, validation, publishers), ``exchange`` (one round), ``checkpoint``,
-``factory`` (the learner of an algorithm), ``csvlog``; this file keeps the loop.
+The parts: ``link`` (the wire: mailbox, validation, publishers), ``playing`` (one episode), ``rounds`` (one
+consensus round; ``exchange`` the exchange itself), ``checkpoint``, ``factory`` (the learner of an algorithm),
+``csvlog``, ``exits``; this file keeps the loop.
 """
 from __future__ import annotations
 
@@ -24,30 +25,28 @@ import torch
 from agent_node import checkpoint
 from agent_node.algorithms import algo
 from agent_node.config import LearnerConfig
-from swarm_consensus.sketch import Sketch
 from agent_node.csvlog import CsvLog
-from agent_node.exchange import ParameterExchange, RoundReport, poisoned
-from agent_node.factory import TaskMismatch, make_learner
+from agent_node.exchange import RoundReport
 from agent_node.exits import EXIT_UNRECOVERABLE, Stopped, Unrecoverable
+from agent_node.factory import TaskMismatch, make_learner
 from agent_node.link import AgentLink
+from agent_node.playing import EpisodePlay
 from agent_node.replay import EpisodeReplay
+from agent_node.rounds import ConsensusRounds
 from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, settings_differences, shared_settings
-from swarm_proto.messages import Ack, Neighbours, ProtocolError, Reject, RejectCounter, check_index, decode
+from swarm_proto.messages import Ack, ProtocolError, Reject, RejectCounter, decode
 from swarm_proto.net import Deadline, NetConfig
 from swarm_transport import exit_process, open_session
 from swarm_transport.stats import StatsPublisher
 
 log = logging.getLogger("agent")
-OVERTAKEN = object()    # a later episode started while we waited for a step of this one
-OVERTAKEN_GRACE_S = 0.5   # how long the next step may be late before a later episode's start counts as overtaking
 RETRY_S = 0.02          # pause before re-asking a queryable that was not (yet) reachable
-READY_RESEND_S = 1.0    # a ready report is put again this often until its episode starts (a lost put costs 1 s)
 
 __all__ = ["AgentNode", "Stopped", "main"]
 
 
-class AgentNode:
+class AgentNode(EpisodePlay, ConsensusRounds):
     def __init__(self, run: RunConfig, net: NetConfig, cfg: LearnerConfig, agent: int | None, linear_cfg=None,
                  settings: dict | None = None):
         """``agent`` None: the central learner, acting for every agent (masac, masac-lag). ``settings``: the run's
@@ -71,7 +70,7 @@ class AgentNode:
         self.shapes: dict[str, tuple] = {}
         self.last_stats: dict[str, float] = {}
         self.resumed_from = -1
-        self._sketch: Sketch | None = None
+        self._sketch = None   # the digest's Sketch, made at the first ready report (ConsensusRounds.digest)
         self._vectors_now: dict[str, np.ndarray] | None = None   # the consensus vectors as the last round left them
         self._cpu_end = 0.0
         self.last_report = RoundReport()   # the last round's links, for the monitor
@@ -123,69 +122,6 @@ class AgentNode:
                 raise ProtocolError(Reject.FIELD, "field 'settings' is not a JSON map of config sections")
         return ack
 
-    def wait_for_episode(self, episode: int, timeout_s: float):
-        """Report ready for ``episode`` and wait for it, or the newest of a chain of later starts, to begin; its first
-        Step, or None.
-
-        The report is a put: it is put again every READY_RESEND_S, and at once when a (re)started env server appears,
-        until an episode starts. After a pause, episodes that went by meanwhile are not replayed."""
-        link = self.link
-        digest = self.digest()
-        sent_at, tokens = -1e9, -1
-        begun = time.monotonic()
-
-        def started():
-            nonlocal sent_at, tokens
-            # The env server starts every episode in turn, so the starts an agent that was paused finds waiting
-            # are consecutive from its own: it joins the newest of that chain (the episodes in between are not
-            # replayed). A start that is not part of the chain (one forged Step) counts only once ours is a
-            # step_timeout_s late.
-            starts = {e: slot for (e, t), slot in link.steps.items()
-                      if t == 0 and e >= episode and (len(slot) == len(self.acting_for) or not self.spec.decentralized)}
-            top = episode - 1
-            while top + 1 in starts:
-                top += 1
-            if top < episode and starts and time.monotonic() - begun >= self.net.step_timeout_s:
-                top = max(starts)
-            if top >= episode:
-                return next(iter(starts[top].values()))
-            if time.monotonic() - sent_at >= READY_RESEND_S or link.env_tokens != tokens:
-                link.put_ready(episode, self.last_stats, digest)
-                sent_at, tokens = time.monotonic(), link.env_tokens
-            return None
-        return link.wait_for(started, timeout_s, f"start of episode {episode}")
-
-    def wait_for_stop(self, episode: int) -> None:
-        """After the last episode: report ready once more (its stats end the env server's metrics) and wait for the
-        stop it sends once every agent did, or for the env server to go."""
-        link = self.link
-        digest = self.digest()
-        sent_at = -1e9
-
-        def over():
-            nonlocal sent_at
-            if not link.env_alive:
-                return True
-            if time.monotonic() - sent_at >= READY_RESEND_S:
-                link.put_ready(episode, self.last_stats, digest)
-                sent_at = time.monotonic()
-            return None
-        try:
-            link.wait_for(over, self.net.barrier_timeout_s, "the stop command")
-        except Stopped:
-            pass
-
-    def digest(self) -> np.ndarray:
-        """A fixed linear sketch of the consensus vectors (the same for every agent): the monitor's view."""
-        if self.learner is None:
-            return np.zeros(1, np.float32)
-        # the vectors the last round loaded (or kept) are the learner's until it trains again: no second flatten
-        vectors = self._vectors_now if self._vectors_now is not None else self.learner.consensus_vectors()
-        flat = np.concatenate([v for _, v in sorted(vectors.items())])
-        if self._sketch is None:
-            self._sketch = Sketch(len(flat), self.cfg.digest_size)
-        return self._sketch(flat)
-
     @property
     def lambda_max(self) -> float:
         """The upper end of Γ_λ: the linear algorithm's own, else the learner's."""
@@ -195,139 +131,6 @@ class AgentNode:
         """What this process holds, in Table 1's terms (a double-Q reward critic counts as one critic)."""
         counts = getattr(self.learner, "model_counts", None)
         return counts() if counts else {"reward_critics": 1, "cost_critics": int(self.spec.safe), "actors": 1}
-
-    # --- topology -------------------------------------------------------------------------------------
-    def neighbours(self, round_k: int) -> Neighbours | None:
-        def parse(b: bytes) -> Neighbours:
-            msg = decode(b, Neighbours, self.rid, "topology")
-            if msg.round != round_k or msg.agent != self.agent or len(msg.weights) != len(msg.neighbours):
-                raise ProtocolError(Reject.FIELD, "neighbour reply for another round/agent or with bad weights")
-            for j in msg.neighbours:
-                check_index(j, self.run.n_agents, "neighbour")
-            return msg
-        return self.ask(keys.topology_round(self.rid, round_k, self.agent), ("topology", round_k), parse,
-                        self.net.topology_timeout_s)
-
-    def prefetch_neighbours(self, round_k: int) -> None:
-        """Ask the topology service for round k's neighbours now (at the start of episode k), so that the answer
-        is here when the round begins; ``neighbours(k)`` reads it, or asks again if it did not come."""
-        self.link.get(keys.topology_round(self.rid, round_k, self.agent), ("topology", round_k),
-                      self.net.topology_timeout_s)
-
-    # --- consensus ------------------------------------------------------------------------------------
-    def _dropped_in_transport(self, j: int, round_k: int) -> bool:
-        """Fault injection (``transport_loss``): discard j's parameters, as a lossy link would."""
-        p = self.net.transport_loss
-        return p > 0 and np.random.default_rng([self.run.seed, round_k, self.agent, j, 77]).random() < p
-
-    def _poisoned(self, own: dict[str, np.ndarray], round_k: int) -> dict[str, np.ndarray] | None:
-        """Red-team fault injection (``poison_agents``): what this agent serves in round k, if it plays compromised."""
-        if self.agent not in self.net.poison_agents:
-            return None
-        return poisoned(own, self.lambda_max, self.net.poison_scale,
-                        np.random.default_rng([self.run.seed, round_k, self.agent, 911]))
-
-    def consensus_round(self, round_k: int) -> RoundReport:
-        """Round k: push our (ω^r, ω^c, θ, λ) to the round-k neighbours, collect theirs, mix with weights (52); a
-        failed link's weight goes to self (``exchange``)."""
-        link = self.link
-        topo = self.neighbours(round_k)
-        if topo is None:
-            self.rejects.add(ProtocolError(Reject.TIMEOUT, f"no topology for round {round_k}"))
-            nbrs, weights, self_w = [], {}, 1.0
-        else:
-            nbrs = list(topo.neighbours)
-            weights = {j: float(w) for j, w in zip(nbrs, topo.weights)}
-            self_w = topo.self_weight
-        own = self.learner.consensus_vectors()
-        ex = ParameterExchange(
-            round_k=round_k, agent=self.agent, run_id=self.rid, neighbours=nbrs, weights=weights, self_weight=self_w,
-            own=own, shapes=self.shapes["vectors"], max_norm=self.cfg.max_param_norm,
-            symmetric=self.net.symmetric_links, lambda_max=self.lambda_max, alive=link.alive_agents, rejects=self.rejects,
-            send_params=link.put_params, send_verdict=link.put_verdict,
-            dropped_in_transport=lambda j: self._dropped_in_transport(j, round_k),
-            max_distance=self.cfg.max_param_distance, serve=self._poisoned(own, round_k))
-        ex.start()
-        link.begin_round(ex)
-        try:
-            link.wait_for(lambda: True if ex.arrived() else None, self.net.round_timeout_s, f"round {round_k}")
-            ex.give_up()
-            link.wait_for(lambda: True if ex.verdicts_in() else None, self.net.verdict_grace_s,
-                          f"verdicts of round {round_k}")
-        finally:
-            link.end_round()
-        mixed, report = ex.finish(clip=self.cfg.robust_clip)
-        if report.missing:
-            self.rejects.add(ProtocolError(Reject.TIMEOUT, f"round {round_k}: no link with {report.missing}"))
-        if report.received_from:   # with no link the mix is x_i itself: nothing to load
-            self.learner.load_consensus_vectors(mixed)
-        self._vectors_now = mixed if report.received_from else ex.own
-        self.counters["params_sent"] += len(report.sent_to)
-        self.counters["params_received"] += len(report.received_from)
-        self.counters["params_failed"] += len(report.missing)
-        self.counters["params_dropped"] += report.dropped_in_transport
-        self.counters["links_dropped_by_peer"] += report.dropped_by_peer
-        self.counters["rounds"] += 1
-        return report
-
-    # --- one episode ----------------------------------------------------------------------------------
-    def act(self, obs_ND: np.ndarray) -> dict[int, np.ndarray]:
-        """The actions of every agent this process acts for, as float32 arrays (a discrete action as [index])."""
-        if self.spec.decentralized:
-            a = self.learner.act(obs_ND[self.agent])
-            return {self.agent: np.atleast_1d(np.asarray(a, np.float32))}
-        joint = self.learner.act_all(obs_ND)
-        return {j: joint[j] for j in self.acting_for}
-
-    def _step_outcome(self, episode: int, t: int, since: float):
-        """The next step with this agent's reward and cost (the team mean for a central learner); ``OVERTAKEN`` once
-        a later episode has begun (we fell behind, e.g. after a pause: waiting for the rest of this one would only
-        delay joining the next)."""
-        slot = self.link.steps.get((episode, t + 1))
-        if slot is None or len(slot) < len(self.acting_for):
-            # a later episode's start (which one Step, forged, can fake) counts only once our own next step is late
-            late = time.monotonic() - since >= OVERTAKEN_GRACE_S
-            return OVERTAKEN if late and any(e > episode and s == 0 for e, s in self.link.steps) else None
-        if len(self.acting_for) == 1:
-            step = slot[self.agent]
-            return step, step.reward, step.cost
-        steps = [slot[j] for j in self.acting_for]
-        return steps[0], float(np.mean([s.reward for s in steps])), float(np.mean([s.cost for s in steps]))
-
-    def run_episode(self, episode: int, first_step) -> tuple[dict[str, np.ndarray] | None, bool]:
-        """Act through one episode. Returns its transitions (the complete prefix seen) and whether it was complete.
-        The reward and cost are the agent's own, or the team mean for a central learner."""
-        link = self.link
-        obs_list, act_list, rew_list, cost_list, term_list = [first_step.obs], [], [], [], []
-        step = first_step
-        complete = True
-        while not step.done:
-            t = step.t
-            for j, action in self.act(step.obs).items():
-                link.put_action(j, episode, t, action)
-            since = time.monotonic()
-            got = link.wait_for(lambda: self._step_outcome(episode, t, since),
-                                self.net.step_timeout_s + self.net.action_timeout_s, f"step {episode}/{t + 1}")
-            if got is None or got is OVERTAKEN:
-                self.counters["steps_missed"] += 1
-                complete = False
-                break
-            step, reward, cost = got
-            if step.joint_action is None or step.joint_action.shape != (self.run.n_agents, self.shapes["act_dim"]):
-                self.rejects.add(ProtocolError(Reject.SHAPE, "joint action missing or misshapen"))
-                complete = False
-                break
-            obs_list.append(step.obs)
-            act_list.append(step.joint_action)
-            rew_list.append(reward)
-            cost_list.append(cost)
-            term_list.append(step.done and step.terminated)
-        for key in [k for k in link.steps if k[0] <= episode]:
-            del link.steps[key]
-        if not act_list:
-            return None, complete
-        return {"obs": np.stack(obs_list), "act": np.stack(act_list), "reward": np.array(rew_list, np.float32),
-                "cost": np.array(cost_list, np.float32), "terminated": np.array(term_list, bool)}, complete
 
     def train(self, episode: dict[str, np.ndarray] | None) -> dict[str, float]:
         """The linear algorithm learns on-policy from the episode just played, one update per step; the others
