@@ -46,7 +46,7 @@ class AgentLink:
         me = agent if agent >= 0 else "*"
         self.mailbox = Mailbox(session, keys.agent_inbox(run_id, me),
                                keys.agent_wake(run_id, agent if agent >= 0 else "central"))
-        self._agent_head = f"{keys.PREFIX}/{run_id}/agent/"
+        self._agent_head = keys.head(run_id, "agent")
         self._decls: list = [session.liveliness().declare_subscriber(keys.alive(run_id, "env"),
                                                                      self.mailbox.callback("env_alive"), history=True)]
         if decentralized:

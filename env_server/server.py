@@ -271,7 +271,7 @@ class EnvServer:
         out = Path(self.run.out_dir)
         out.mkdir(parents=True, exist_ok=True)
         self.session = open_session(self.net, name="env_server", is_rendezvous=True)
-        self._env_head = f"{keys.PREFIX}/{self.rid}/env/"
+        self._env_head = keys.head(self.rid, "env")
         decls = []
         self.mailbox = None
         self.next_episode = 0

@@ -155,10 +155,6 @@ def make_self_signed(out: Path, name: str, hosts: list[str], days: int = 2) -> N
 
 
 # --- access control ---------------------------------------------------------------------------------------------
-def _all(run: str) -> str:
-    return f"{keys.PREFIX}/{run}/**"
-
-
 def ingress_rules(me: str, sender: str, n_agents: int, run: str) -> dict[str, list[str]]:
     """What process ``me`` accepts from process ``sender`` in run ``run``: message kind -> key expressions
     (matched by inclusion). Built from ``swarm_proto.keys``, with ``*`` for indices where any is allowed."""
@@ -269,7 +265,7 @@ def own_name_traffic(sender: str, run: str) -> dict[str, list[str]]:
 def _common_rules(run: str) -> list[dict]:
     """Egress of anything of the run to its processes; liveliness subscriptions and queries from them."""
     return [{"id": "egress", "permission": "allow", "flows": ["egress"], "messages": ALL_MESSAGES,
-             "key_exprs": [_all(run)]},
+             "key_exprs": [keys.run_all(run)]},
             {"id": "liveliness", "permission": "allow", "flows": ["ingress"],
              "messages": ["declare_liveliness_subscriber", "liveliness_query"],
              "key_exprs": [keys.alive(run, "**")]}]

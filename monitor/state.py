@@ -55,7 +55,7 @@ class MonitorState:
         self.missing_actions = 0
         self.version = 0
         self._graph_cache: tuple[int, dict | None] = (-1, None)
-        self._alive_head = f"{keys.PREFIX}/{self.rid}/alive/"
+        self._alive_head = keys.head(self.rid, "alive")
 
     # --- what the run is ------------------------------------------------------------------------------------
     @property

@@ -47,6 +47,17 @@ def _base(run_id: str) -> str:
     return f"{PREFIX}/{run_id}"
 
 
+def run_all(run_id: str) -> str:
+    """Every key of the run."""
+    return f"{_base(run_id)}/**"
+
+
+def head(run_id: str, part: str) -> str:
+    """``dpdac/<run>/<part>/``: what every key of one part of the run (env, agent, alive, ...) starts with, for a
+    receiver that sorts its samples by the chunks after it."""
+    return f"{_base(run_id)}/{part}/"
+
+
 def env_inbox(run_id: str) -> str:
     """Everything the env server receives as samples: actions, ready reports, its doorbell."""
     return f"{_base(run_id)}/env/**"
