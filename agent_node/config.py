@@ -1,18 +1,12 @@
-"""The learner's hyperparameters, in the order of the paper's Table 2, with its per-task values."""
+"""The learner's hyperparameters, in the order of the paper's Table 2; the values come from ``agent_node.table2``."""
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
 
 from agent_node.algorithms import ALGORITHMS, algo
-
-# Table 2 values that differ between tasks: (b̄, l_π, l_λ, l_α). Other tasks take Formation's.
-TABLE2_PER_TASK = {
-    "aggregation": (0.0, 3e-4, 3e-5, 3e-4),
-    "swapping": (0.0, 4e-4, 2e-5, 4e-4),
-    "formation": (2.0, 4e-4, 3e-5, 4e-4),
-    "formation3d": (2.0, 4e-4, 3e-5, 4e-4),
-}
+from agent_node.table2 import SHARED as T2
+from agent_node.table2 import per_task
 
 
 @dataclass
@@ -21,22 +15,22 @@ class LearnerConfig:
 
     algo: str = field(default="dpdac-er", metadata={"help": "algorithm (Table 1 row)", "choices": tuple(ALGORITHMS)})
     cost_threshold: float | None = field(default=None, metadata={"help": "undiscounted cost threshold b̄"})
-    lr_q: float = field(default=5e-3, metadata={"help": "critic learning rate l_Q"})
+    lr_q: float = field(default=T2["l_Q"], metadata={"help": "critic learning rate l_Q"})
     lr_pi: float | None = field(default=None, metadata={"help": "actor learning rate l_π"})
     lr_lambda: float | None = field(default=None, metadata={"help": "dual learning rate l_λ"})
     lr_alpha: float | None = field(default=None, metadata={"help": "temperature learning rate l_α (= l_π)"})
-    gamma: float = field(default=0.95, metadata={"help": "discount factor γ"})
-    tau: float = field(default=0.01, metadata={"help": "target smoothing coefficient τ"})
-    log_lambda_init: float = field(default=0.5, metadata={"help": "initial log λ_i"})
+    gamma: float = field(default=T2["gamma"], metadata={"help": "discount factor γ"})
+    tau: float = field(default=T2["tau"], metadata={"help": "target smoothing coefficient τ"})
+    log_lambda_init: float = field(default=T2["log_lambda_0"], metadata={"help": "initial log λ_i"})
     lambda_max: float = field(default=100.0, metadata={
         "help": "λ_max of the projection Γ_λ onto [0, λ_max] (eq. 8): the dual step stops there, and a neighbour's "
                 "λ outside it is rejected (reason 'range')"})
-    log_alpha_init: float = field(default=0.0, metadata={"help": "initial log α_i"})
-    target_entropy: float = field(default=-2.0, metadata={"help": "target entropy H_0"})
-    buffer_size: int = field(default=500_000, metadata={"help": "replay buffer size |B_i| (transitions)"})
-    batch_size: int = field(default=256, metadata={"help": "batch size |D_i|; training starts once B_i holds it"})
-    gradient_steps: int = field(default=1, metadata={"help": "gradient steps per episode (paper: 1)"})
-    hidden: int = field(default=128, metadata={"help": "hidden units of the actor's and critics' two layers"})
+    log_alpha_init: float = field(default=T2["log_alpha_0"], metadata={"help": "initial log α_i"})
+    target_entropy: float = field(default=T2["H_0"], metadata={"help": "target entropy H_0"})
+    buffer_size: int = field(default=T2["B"], metadata={"help": "replay buffer size |B_i| (transitions)"})
+    batch_size: int = field(default=T2["D"], metadata={"help": "batch size |D_i|; training starts once B_i holds it"})
+    gradient_steps: int = field(default=T2["gradient_steps"], metadata={"help": "gradient steps per episode (paper: 1)"})
+    hidden: int = field(default=T2["hidden"], metadata={"help": "hidden units of the actor's and critics' two layers"})
     critic: str = field(default="mlp", metadata={"help": "critic network: mlp over all (o_j, a_j), or the "
                                                          "permutation-invariant gnn", "choices": ("mlp", "gnn")})
     shaping_weight: float = field(default=0.0, metadata={"help": "w of the shaped reward r_i - w c_i (dac-er-shaped)"})
@@ -60,7 +54,7 @@ class LearnerConfig:
                 "critic loss grow without bound at Table 2's l_Q here, see docs/experiments.md)"})
 
     def resolved(self, task: str) -> "LearnerConfig":
-        b, lr_pi, lr_lambda, lr_alpha = TABLE2_PER_TASK.get(task, TABLE2_PER_TASK["formation"])
+        b, lr_pi, lr_lambda, lr_alpha = per_task(task)
         out = LearnerConfig(**vars(self))
         out.cost_threshold = b if self.cost_threshold is None else self.cost_threshold
         out.lr_pi = lr_pi if self.lr_pi is None else self.lr_pi

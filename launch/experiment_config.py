@@ -1,8 +1,10 @@
-"""Experiment configs: the paper's Table 2 per task (``configs/<task>.json``), named as in the paper.
+"""Experiment configs: the paper's Table 2 per task (``agent_node/table2.py``), named as in the paper.
 
     load_config("formation", overrides={"M": 300, "D": 25})     -> the resolved config (a dict)
+    load_config("formation", config_dir=Path("my_configs"))     -> the same from my_configs/formation.json
     to_flags(cfg)                                               -> the run_swarm flags that run it
 
+``python -m launch.experiment_config --write DIR`` writes the table as one editable ``DIR/<task>.json`` per task.
 A config file holds ``task``, an optional ``source`` (where the values come from) and one value per key of
 ``PARAMS``. Keys of the Table-2 part and of the setup part are required in the file; the optional keys take
 the default listed below. Command-line overrides (``KEY=VALUE``) are parsed by the key's type. Any other key,
@@ -41,15 +43,17 @@ checkpoint_every    --checkpoint-every       checkpoint every K episodes (option
 """
 from __future__ import annotations
 
+import argparse
 import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parent.parent
-CONFIG_DIR = ROOT / "configs"
-TASKS = ("aggregation", "swapping", "formation", "formation3d")
+from agent_node import table2
+
+TASKS = table2.TASKS
+TABLE2_SOURCE = "agent_node/table2.py"   # what a run records as its config file when it ran the paper's table
 META_KEYS = ("task", "source")
 
 
@@ -143,8 +147,14 @@ def parse_overrides(items: Iterable[str] | Mapping[str, Any] | None) -> dict[str
     return out
 
 
-def config_path(task: str, config_dir: Path | None = None) -> Path:
-    return Path(config_dir or CONFIG_DIR) / f"{task}.json"
+def config_path(task: str, config_dir: Path | None = None) -> Path | None:
+    """Where ``task``'s config file is in ``config_dir``; None for the paper's own table."""
+    return None if config_dir is None else Path(config_dir) / f"{task}.json"
+
+
+def config_source(task: str, config_dir: Path | None = None) -> str:
+    """What a run records as the origin of its config."""
+    return f"{TABLE2_SOURCE}:{task}" if config_dir is None else str(config_path(task, config_dir))
 
 
 def load_file(path: Path) -> dict[str, Any]:
@@ -155,9 +165,13 @@ def load_file(path: Path) -> dict[str, Any]:
         raise ConfigError(f"no config file {path}") from None
     except json.JSONDecodeError as err:
         raise ConfigError(f"{path} is not JSON: {err}") from None
+    return check(data, f" in {path}")
+
+
+def check(data: Any, where: str) -> dict[str, Any]:
+    """A config mapping checked: every key known, every required key present, every value typed."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{path} must hold a JSON object")
-    where = f" in {path}"
+        raise ConfigError(f"the config{where} must be a JSON object")
     out: dict[str, Any] = {}
     for key, value in data.items():
         if key in META_KEYS:
@@ -179,12 +193,15 @@ def load_file(path: Path) -> dict[str, Any]:
 def load_config(task: str | None = None, path: Path | None = None,
                 overrides: Iterable[str] | Mapping[str, Any] | None = None,
                 config_dir: Path | None = None) -> dict[str, Any]:
-    """The resolved config of a task (from ``configs/<task>.json`` or ``path``) with the overrides applied."""
+    """The resolved config of a task (the paper's table, ``config_dir/<task>.json`` or ``path``) with the
+    overrides applied."""
     if path is None:
         if task is None:
             raise ConfigError("load_config needs a task or a path")
+        if task not in TASKS:
+            raise ConfigError(f"no config for task {task!r} (tasks: {', '.join(TASKS)})")
         path = config_path(task, config_dir)
-    cfg = load_file(path)
+    cfg = load_file(path) if path is not None else check(table2.config(task), f" of {TABLE2_SOURCE}")
     if task is not None and cfg["task"] != task:
         raise ConfigError(f"{path} is the config of task {cfg['task']!r}, not {task!r}")
     resolved = {"task": cfg["task"], "source": cfg.get("source", str(path))}
@@ -223,3 +240,36 @@ def differences(a: Mapping[str, Any], b: Mapping[str, Any], ignore: Iterable[str
     skip = {"source", *ignore}
     keys = sorted((set(a) | set(b)) - skip)
     return [k for k in keys if a.get(k) != b.get(k)]
+
+
+def write_configs(out: Path) -> list[Path]:
+    """The paper's table as one JSON file per task in ``out``, for editing and ``run_experiment --config-dir``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for task in TASKS:
+        path = out / f"{task}.json"
+        path.write_text(json.dumps(table2.config(task), indent=2) + "\n")
+        paths.append(path)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m launch.experiment_config",
+                                     description="Print the paper's config of a task, or write every task's "
+                                                 "config as an editable JSON file.")
+    parser.add_argument("task", nargs="?", choices=TASKS, help="print this task's config")
+    parser.add_argument("--write", type=Path, metavar="DIR", help="write DIR/<task>.json for every task")
+    args = parser.parse_args(argv)
+    if args.write is None and args.task is None:
+        parser.error("give a task to print, or --write DIR")
+    if args.task is not None:
+        print(json.dumps(load_config(args.task), indent=2))
+    if args.write is not None:
+        for path in write_configs(args.write):
+            print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

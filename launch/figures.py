@@ -4,7 +4,7 @@
     python launch/figures.py fig5 fig9 --out runs/paper --seeds 0 1 --set M=2000
     python launch/figures.py fig1 --out runs/paper --plot-only      # re-plot what is there (partial runs too)
 
-Figures (the paper's numbering; runs from ``configs/<task>.json``, five seeds 0-4 by default, as the paper's
+Figures (the paper's numbering; runs from ``agent_node/table2.py``, five seeds 0-4 by default, as the paper's
 "five independent trials"):
 
 =====  ==========================================================================================================
@@ -38,7 +38,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
 from launch import experiment_plots as plots  # noqa: E402
-from launch.experiment_config import CONFIG_DIR, ConfigError  # noqa: E402
+from launch.experiment_config import ConfigError  # noqa: E402
 from launch.run_experiment import (Entry, GridRunner, count_episodes, finish_grid, make_entry,  # noqa: E402
                                    report_outcomes)
 
@@ -158,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4], metavar="K")
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="sets", action="extend",
                         help="override a config key in every run, e.g. M=2000 (a smaller budget)")
-    parser.add_argument("--config-dir", type=Path, default=CONFIG_DIR)
+    parser.add_argument("--config-dir", type=Path, default=None,
+                        help="read DIR/<task>.json instead of the paper's table (agent_node/table2.py)")
     parser.add_argument("--parallel", type=int, default=1, metavar="K", help="runs at a time (default 1)")
     parser.add_argument("--eval-episodes", type=int, default=10, metavar="K")
     parser.add_argument("--smooth", type=int, default=None, metavar="W", help="moving-average window of the plots")

@@ -3,7 +3,7 @@
     python launch/run_experiment.py --tasks formation --algos dpdac-er dac-er --seeds 0 1 \\
         --set M=30 D=25 B=5000 hidden=32 --out runs/small
 
-Each run starts from the task's config (``configs/<task>.json``: the paper's Table 2, see
+Each run starts from the task's config (``agent_node/table2.py``: the paper's Table 2, see
 ``launch/experiment_config.py`` for the key names), with ``--set KEY=VALUE`` applied to every run and
 ``--sweep KEY=V1,V2,...`` adding one variant per value. Every run is its own run folder
 
@@ -53,7 +53,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
 from agent_node.algorithms import algo as algo_spec  # noqa: E402
-from launch.experiment_config import (CONFIG_DIR, TASKS, ConfigError, config_path, differences,  # noqa: E402
+from launch.experiment_config import (TASKS, ConfigError, config_source, differences,  # noqa: E402
                                       load_config, parse_overrides, to_flags)
 from launch.experiment_plots import variant_label  # noqa: E402
 
@@ -112,7 +112,7 @@ def make_entry(task: str, algo: str, seed: int, out: Path, variant: Mapping[str,
         raise ConfigError(f"config key 'w' (reward shaping) applies to dac-er-shaped only, not {algo}")
     own = {k: cfg[k] for k in sorted(variant) if cfg[k] != base[k]}
     run_dir = Path(out) / task / variant_label(algo, own) / f"seed{seed}"
-    return Entry(task, algo, int(seed), run_dir, cfg, own, str(config_path(task, config_dir)), dict(sets))
+    return Entry(task, algo, int(seed), run_dir, cfg, own, config_source(task, config_dir), dict(sets))
 
 
 def parse_sweeps(items: Iterable[str] | None) -> dict[str, list[str]]:
@@ -668,7 +668,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sweep", nargs="+", default=[], metavar="KEY=V1,V2", action="extend",
                         help="one variant per value, e.g. graph=random,all,none")
     parser.add_argument("--out", type=Path, required=True, help="the grid's folder")
-    parser.add_argument("--config-dir", type=Path, default=CONFIG_DIR, help="where <task>.json live (default configs/)")
+    parser.add_argument("--config-dir", type=Path, default=None,
+                        help="read DIR/<task>.json instead of the paper's table (agent_node/table2.py); "
+                             "python -m launch.experiment_config --write DIR writes editable copies")
     parser.add_argument("--parallel", type=int, default=1, metavar="K", help="runs at a time (default 1)")
     parser.add_argument("--eval-episodes", type=int, default=10, metavar="K",
                         help="deterministic evaluation episodes per finished run (0: no evaluation)")

@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agent_node.config import TABLE2_PER_TASK, LearnerConfig
+from agent_node import table2
+from agent_node.config import LearnerConfig
 from launch import experiment_plots as plots
 from launch import figures
 from launch.experiment_config import (PARAMS, TABLE2_KEYS, TASKS, ConfigError, load_config, load_file,
-                                      parse_overrides, to_flags)
+                                      main as config_main, parse_overrides, to_flags)
 from launch.run_experiment import (Entry, GridRunner, expand_grid, final_checkpoints, latest, make_entry,
                                    parse_sweeps, run_state, summarize, tail_rows)
 
@@ -41,7 +42,7 @@ def test_each_task_config_holds_table2_and_the_setup(task):
     assert (cfg["N"], cfg["graph"], cfg["density"], cfg["hidden"], cfg["gradient_steps"]) == (10, "random", 0.4, 128, 1)
     assert cfg["task"] == task and "Table 2" in cfg["source"] or "J.6" in cfg["source"]
     # ... and they agree with the learner's own per-task defaults (agent_node/config.py)
-    b, lr_pi, lr_lambda, lr_alpha = TABLE2_PER_TASK[task]
+    b, lr_pi, lr_lambda, lr_alpha = table2.per_task(task)
     assert (cfg["b_bar"], cfg["l_pi"], cfg["l_lambda"], cfg["l_alpha"]) == (b, lr_pi, lr_lambda, lr_alpha)
     d = LearnerConfig()
     assert (cfg["l_Q"], cfg["gamma"], cfg["tau"], cfg["log_lambda_0"], cfg["log_alpha_0"], cfg["H_0"], cfg["B"],
@@ -49,10 +50,24 @@ def test_each_task_config_holds_table2_and_the_setup(task):
                           d.buffer_size, d.batch_size)
 
 
-def test_config_files_name_every_table2_key_explicitly():
+def test_written_config_files_name_every_key_and_load_back_as_the_table(tmp_path, capsys):
+    assert config_main(["--write", str(tmp_path / "mine")]) == 0
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == sorted(f"{t}.json" for t in TASKS)
     for task in TASKS:
-        raw = json.loads((Path(__file__).resolve().parents[1] / "configs" / f"{task}.json").read_text())
+        raw = json.loads((tmp_path / "mine" / f"{task}.json").read_text())
         assert set(TABLE2_KEYS) <= set(raw), task
+        assert load_config(task, config_dir=tmp_path / "mine") == load_config(task)
+    # an edited copy is what a grid with --config-dir runs, and the entry records which file it came from
+    raw = json.loads((tmp_path / "mine" / "swapping.json").read_text())
+    (tmp_path / "mine" / "swapping.json").write_text(json.dumps({**raw, "b_bar": 5.0}))
+    entry = make_entry("swapping", "dpdac-er", 0, tmp_path / "grid", config_dir=tmp_path / "mine")
+    assert entry.config["b_bar"] == 5.0 and entry.config_file == str(tmp_path / "mine" / "swapping.json")
+    assert make_entry("swapping", "dpdac-er", 0, tmp_path / "grid").config_file == "agent_node/table2.py:swapping"
+    capsys.readouterr()
+    assert config_main(["formation"]) == 0
+    assert json.loads(capsys.readouterr().out) == load_config("formation")
+    with pytest.raises(ConfigError, match="'toy'"):
+        load_config("toy")
 
 
 def test_the_flags_give_run_swarm_exactly_the_config(tmp_path):
@@ -74,7 +89,7 @@ def test_the_flags_give_run_swarm_exactly_the_config(tmp_path):
 
 
 def test_an_unknown_key_in_a_file_is_an_error_naming_it(tmp_path):
-    raw = json.loads((Path(__file__).resolve().parents[1] / "configs" / "formation.json").read_text())
+    raw = table2.config("formation")
     path = tmp_path / "formation.json"
     path.write_text(json.dumps({**raw, "l_pii": 1e-3}))
     with pytest.raises(ConfigError, match="'l_pii'") as info:

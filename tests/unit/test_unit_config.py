@@ -6,7 +6,8 @@ import json
 
 import pytest
 
-from agent_node.config import TABLE2_PER_TASK, LearnerConfig
+from agent_node import table2
+from agent_node.config import LearnerConfig
 from swarm_proto.config import (RunConfig, add_dataclass_args, build, overrides_from_args, read_section,
                                 settings_differences, shared_settings, write_config)
 from swarm_proto.net import NetConfig
@@ -152,7 +153,7 @@ def test_int_tuple_field_from_flags_and_json(tmp_path):
 def test_resolved_gives_table2_values(task, expected):
     cfg = LearnerConfig().resolved(task)
     assert (cfg.cost_threshold, cfg.lr_pi, cfg.lr_lambda, cfg.lr_alpha) == expected
-    assert TABLE2_PER_TASK[task] == expected
+    assert table2.per_task(task) == expected
 
 
 def test_learner_defaults_follow_table2():
