@@ -14,7 +14,8 @@ class LearnerConfig:
     """Hyperparameters of one DPDAC-ER agent (Table 2). ``None`` means: the task's Table 2 value."""
 
     algo: str = field(default="dpdac-er", metadata={"help": "algorithm (Table 1 row)", "choices": tuple(ALGORITHMS)})
-    cost_threshold: float | None = field(default=None, metadata={"help": "undiscounted cost threshold b̄"})
+    cost_threshold: float | None = field(default=None, metadata={
+        "help": "undiscounted cost threshold b̄ (dpdac-linear: its b, the same as --linear-cost-threshold)"})
     lr_q: float = field(default=T2["l_Q"], metadata={"help": "critic learning rate l_Q"})
     lr_pi: float | None = field(default=None, metadata={"help": "actor learning rate l_π"})
     lr_lambda: float | None = field(default=None, metadata={"help": "dual learning rate l_λ"})

@@ -40,7 +40,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 
 from agent_node.algorithms import algo  # noqa: E402
 from agent_node.config import LearnerConfig  # noqa: E402
-from swarm_proto.config import RunConfig, read_section  # noqa: E402
+from swarm_proto.config import RunConfig, cost_threshold, read_section  # noqa: E402
 
 EVAL_SEED_BASE = 1_000_000_000
 TRAIN_TAIL = 10   # training episodes the report compares with
@@ -242,7 +242,7 @@ def evaluate_run(run_dir: Path, episodes: int = 10, write: bool = True, sampled:
     seeds = [episode_seed(policy.run.seed, k) for k in range(episodes)]
     visited: list[np.ndarray] = []
     results = [play(policy, s, visited=visited) for s in seeds]
-    threshold = (policy.linear_cfg.cost_threshold if policy.linear_cfg is not None else policy.cfg.cost_threshold)
+    threshold = cost_threshold({"learner": policy.cfg, "linear": policy.linear_cfg})
     report = {
         "run_dir": str(run_dir), "task": policy.run.task, "algo": policy.spec.name, "n_agents": policy.run.n_agents,
         "seed": policy.run.seed, "episodes": episodes, "deterministic": True, "episode_seeds": seeds,

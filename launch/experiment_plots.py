@@ -25,6 +25,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
 from launch.plots import read_metrics, smooth  # noqa: E402
+from swarm_proto.config import cost_threshold  # noqa: E402
 
 # metrics.csv columns the learning curves need (the env server writes them: team-average undiscounted sums)
 REQUIRED_COLUMNS = ("episode", "team_return", "team_cost")
@@ -98,9 +99,8 @@ def load_run(path: Path) -> RunInfo:
         raise FileNotFoundError(f"{path} has neither experiment.json nor config.json")
     cfg = json.loads(cfg_path.read_text())
     learner = cfg.get("learner", {})
-    threshold = cfg["linear"]["cost_threshold"] if "linear" in cfg else learner.get("cost_threshold")
     return RunInfo(path, cfg["run"]["task"], learner.get("algo", "dpdac-er"), int(cfg["run"]["seed"]),
-                   None if threshold is None else float(threshold), {}, metrics)
+                   cost_threshold(cfg), {}, metrics)
 
 
 def find_runs(paths: Iterable[Path]) -> list[RunInfo]:

@@ -41,7 +41,8 @@ from launch.plots import plot_run, read_metrics  # noqa: E402
 from launch import secure  # noqa: E402
 from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
 from monitor.child import MonitorChild, claim_port, http_port  # noqa: E402
-from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
+from swarm_proto.config import (RunConfig, add_dataclass_args, build, cost_threshold, overrides_from_args,  # noqa: E402
+                                 write_config)
 from swarm_proto.net import NetConfig  # noqa: E402
 from topology.service import TopologyConfig  # noqa: E402
 
@@ -171,7 +172,16 @@ def parse_args(argv: list[str] | None) -> tuple[argparse.Namespace, dict]:
         spec = algo(sections["learner"].algo)
         linear_values = {**previous.get("linear", {}), **overrides_from_args(args, _linear_config())}
         if spec.linear:
+            # one threshold for every algorithm: --cost-threshold sets the linear learner's b as well
+            given = overrides_from_args(args, LearnerConfig).get("cost_threshold")
+            own = overrides_from_args(args, _linear_config()).get("cost_threshold")
+            if given is not None and own is not None and given != own:
+                raise ValueError(f"--cost-threshold {given:g} and --linear-cost-threshold {own:g} disagree: "
+                                 "give one of them")
+            if given is not None:
+                linear_values["cost_threshold"] = given
             sections["linear"] = build(_linear_config(), linear_values)
+            sections["learner"].cost_threshold = sections["linear"].cost_threshold   # config.json says one b̄
         elif linear_values:
             raise ValueError(f"{', '.join(linear_values)} only apply to dpdac-linear")
         if (sections["run"].task == "toy") != spec.linear:
@@ -524,9 +534,7 @@ def main(argv: list[str] | None = None) -> int:
             status = 1
     wall = time.monotonic() - started
     if metrics.exists() and has_env:
-        threshold = (sections["linear"].cost_threshold if "linear" in sections
-                     else sections["learner"].cost_threshold)
-        plot = plot_run(metrics, out / "curves.png", threshold,
+        plot = plot_run(metrics, out / "curves.png", cost_threshold(sections),
                         title=f"{sections['learner'].algo} on {run.task}, N={run.n_agents}, seed {run.seed}")
         line = progress_line(metrics, run.episodes, started)
         board_text = f"\ntensorboard --logdir {board.root}" if board.enabled else ""

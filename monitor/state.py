@@ -21,6 +21,7 @@ from collections import deque
 
 from monitor.links import round_links
 from swarm_proto import keys
+from swarm_proto.config import cost_threshold
 from swarm_proto.messages import ProtocolError, Reject, RejectCounter, Stats, decode
 
 ENV_SERIES = ("team_return", "team_cost", "play_s", "train_s_mean", "round_s_mean", "episode_s", "disagreement",
@@ -79,10 +80,9 @@ class MonitorState:
 
     def run_info(self) -> dict:
         s = self.settings or {}
-        run, learner, linear = s.get("run", {}), s.get("learner", {}), s.get("linear", {})
-        threshold = linear.get("cost_threshold") if linear else learner.get("cost_threshold")
+        run, learner = s.get("run", {}), s.get("learner", {})
         return {"run_id": self.rid, "n_agents": self.n_agents, "episodes": self.episodes, "task": run.get("task"),
-                "algo": learner.get("algo"), "threshold": threshold if isinstance(threshold, (int, float)) else None,
+                "algo": learner.get("algo"), "threshold": cost_threshold(s),
                 "settings_known": self.settings is not None, "topology": s.get("topology")}
 
     # --- inputs ------------------------------------------------------------------------------------------------

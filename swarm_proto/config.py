@@ -125,6 +125,16 @@ def read_section(path: Path, section: str, cls: type[T]) -> T:
     return build(cls, data[section], where=f"{path}:{section}")
 
 
+def cost_threshold(sections: typing.Mapping[str, Any]) -> float | None:
+    """The cost threshold b̄ a run trains against, whatever its algorithm: the ``linear`` section's when the run
+    has one (the linear toy learner), else the ``learner`` section's. ``sections`` maps section names to config
+    dataclasses or to their dicts (``config.json``, the env server's spec); None where no number is there."""
+    section = sections.get("linear") or sections.get("learner")
+    value = (section.get("cost_threshold") if isinstance(section, typing.Mapping)
+             else getattr(section, "cost_threshold", None))
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
 # Settings one process may choose for itself alone: its folder, its host's addresses and ports, how it uses
 # shared memory, how long it waits to start, the loss injected at its own input, how often it checkpoints.
 # Every other resolved setting must be the same for every process of a run (hosts launched with different flags

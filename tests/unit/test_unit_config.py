@@ -8,8 +8,8 @@ import pytest
 
 from agent_node import table2
 from agent_node.config import LearnerConfig
-from swarm_proto.config import (RunConfig, add_dataclass_args, build, overrides_from_args, read_section,
-                                settings_differences, shared_settings, write_config)
+from swarm_proto.config import (RunConfig, add_dataclass_args, build, cost_threshold, overrides_from_args,
+                                read_section, settings_differences, shared_settings, write_config)
 from swarm_proto.net import NetConfig
 
 
@@ -173,6 +173,25 @@ def test_resolved_keeps_explicit_values_and_ties_lr_alpha_to_lr_pi():
     base = LearnerConfig()
     base.resolved("formation")
     assert base.cost_threshold is None  # resolving returns a copy
+
+
+def test_one_cost_threshold_for_every_algorithm(tmp_path, capsys):
+    from launch.run_swarm import parse_args
+    base = ["--task", "toy", "--agents", "4", "--algo", "dpdac-linear", "--out", str(tmp_path / "r")]
+    _, sections = parse_args(base)
+    assert sections["linear"].cost_threshold == 4.0 == sections["learner"].cost_threshold == cost_threshold(sections)
+    _, sections = parse_args([*base, "--cost-threshold", "2"])       # honoured, not silently ignored
+    assert sections["linear"].cost_threshold == 2.0 == sections["learner"].cost_threshold
+    _, sections = parse_args([*base, "--linear-cost-threshold", "1.5", "--cost-threshold", "1.5"])
+    assert cost_threshold(sections) == 1.5
+    with pytest.raises(SystemExit) as info:
+        parse_args([*base, "--linear-cost-threshold", "1", "--cost-threshold", "2"])
+    assert info.value.code == 2
+    assert "--cost-threshold 2 and --linear-cost-threshold 1 disagree" in capsys.readouterr().err
+    # the accessor reads dataclasses and config.json's dicts alike, the linear section first
+    assert cost_threshold({"learner": LearnerConfig().resolved("swapping")}) == 0.0
+    assert cost_threshold({"learner": {"cost_threshold": 2.0}, "linear": {"cost_threshold": 3}}) == 3.0
+    assert cost_threshold({"learner": {"cost_threshold": "2"}}) is None and cost_threshold({}) is None
 
 
 def test_learner_validate():
