@@ -6,9 +6,10 @@ import json
 
 import pytest
 
-from agent_node.config import TABLE2_PER_TASK, LearnerConfig
-from swarm_proto.config import (RunConfig, add_dataclass_args, build, overrides_from_args, read_section,
-                                settings_differences, shared_settings, write_config)
+from agent_node import table2
+from agent_node.config import LearnerConfig
+from swarm_proto.config import (RunConfig, add_dataclass_args, build, cost_threshold, overrides_from_args,
+                                read_section, settings_differences, shared_settings, write_config)
 from swarm_proto.net import NetConfig
 
 
@@ -152,7 +153,7 @@ def test_int_tuple_field_from_flags_and_json(tmp_path):
 def test_resolved_gives_table2_values(task, expected):
     cfg = LearnerConfig().resolved(task)
     assert (cfg.cost_threshold, cfg.lr_pi, cfg.lr_lambda, cfg.lr_alpha) == expected
-    assert TABLE2_PER_TASK[task] == expected
+    assert table2.per_task(task) == expected
 
 
 def test_learner_defaults_follow_table2():
@@ -172,6 +173,25 @@ def test_resolved_keeps_explicit_values_and_ties_lr_alpha_to_lr_pi():
     base = LearnerConfig()
     base.resolved("formation")
     assert base.cost_threshold is None  # resolving returns a copy
+
+
+def test_one_cost_threshold_for_every_algorithm(tmp_path, capsys):
+    from launch.run_swarm import parse_args
+    base = ["--task", "toy", "--agents", "4", "--algo", "dpdac-linear", "--out", str(tmp_path / "r")]
+    _, sections = parse_args(base)
+    assert sections["linear"].cost_threshold == 4.0 == sections["learner"].cost_threshold == cost_threshold(sections)
+    _, sections = parse_args([*base, "--cost-threshold", "2"])       # honoured, not silently ignored
+    assert sections["linear"].cost_threshold == 2.0 == sections["learner"].cost_threshold
+    _, sections = parse_args([*base, "--linear-cost-threshold", "1.5", "--cost-threshold", "1.5"])
+    assert cost_threshold(sections) == 1.5
+    with pytest.raises(SystemExit) as info:
+        parse_args([*base, "--linear-cost-threshold", "1", "--cost-threshold", "2"])
+    assert info.value.code == 2
+    assert "--cost-threshold 2 and --linear-cost-threshold 1 disagree" in capsys.readouterr().err
+    # the accessor reads dataclasses and config.json's dicts alike, the linear section first
+    assert cost_threshold({"learner": LearnerConfig().resolved("swapping")}) == 0.0
+    assert cost_threshold({"learner": {"cost_threshold": 2.0}, "linear": {"cost_threshold": 3}}) == 3.0
+    assert cost_threshold({"learner": {"cost_threshold": "2"}}) is None and cost_threshold({}) is None
 
 
 def test_learner_validate():
