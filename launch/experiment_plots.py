@@ -4,7 +4,7 @@ smoothed per-seed curves with a ± one standard deviation band, and the cost thr
 
     python launch/experiment_plots.py runs/small --out runs/small/curves.png [--smooth 20]
 
-A run folder is any folder with a ``metrics.csv``. What it is comes from ``experiment.json`` (written by
+A run folder is any folder with a ``metrics.csv`` (or ``metrics.csv.xz``, as results/ stores it). What it is comes from ``experiment.json`` (written by
 ``launch/run_experiment.py``: task, algorithm, variant, seed, resolved config) or, for a folder made by
 ``run_swarm`` directly, from ``config.json``. Runs are grouped by (task, label); label = algorithm, plus the
 variant (e.g. ``dpdac-er+graph=all``) when a grid sweeps a setting.
@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
+from launch.csv_store import csv_exists, find_csv  # noqa: E402
 from launch.plots import read_metrics, smooth  # noqa: E402
 
 # metrics.csv columns the learning curves need (the env server writes them: team-average undiscounted sums)
@@ -83,7 +84,7 @@ def load_run(path: Path) -> RunInfo:
     """A run folder's metrics and what it is (from experiment.json, else config.json)."""
     path = Path(path)
     metrics_csv = path / "metrics.csv"
-    if not metrics_csv.exists():
+    if not csv_exists(metrics_csv):
         raise FileNotFoundError(f"{path} has no metrics.csv")
     metrics = read_metrics(metrics_csv)
     if metrics:
@@ -107,11 +108,11 @@ def find_runs(paths: Iterable[Path]) -> list[RunInfo]:
     """Every run folder at or below the given paths (a folder with a metrics.csv), in path order."""
     found: dict[Path, None] = {}
     for p in map(Path, paths):
-        if (p / "metrics.csv").exists():
+        if csv_exists(p / "metrics.csv"):
             found[p.resolve()] = None
         else:
-            for m in sorted(p.rglob("metrics.csv")):
-                found[m.parent.resolve()] = None
+            for run_dir in find_csv(p, "metrics.csv"):
+                found[run_dir.resolve()] = None
     return [load_run(p) for p in found]
 
 

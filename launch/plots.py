@@ -6,9 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
+from launch.csv_store import open_csv
+
 
 def read_metrics(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as fh:
+    """The numeric columns of a CSV file, plain or compressed (launch/csv_store.py)."""
+    with open_csv(path) as fh:
         rows = list(csv.DictReader(fh))
     if not rows:
         return {}

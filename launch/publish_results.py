@@ -6,7 +6,9 @@ resolved setting) and ``experiment.json`` (the grid's entry: the config in the p
 run_swarm flags), plus ``run_info.json`` (episodes done, the wall time of each launcher attempt read from
 run_swarm.log, the machine) and, where the grid evaluated the run, ``evaluation.json`` (the deterministic
 evaluation of launch/evaluate.py). Checkpoints, replay buffers and logs stay behind. The CSV's numbers are copied
-with 7 significant digits (float32 parameters carry no more; it halves the files), integers as they are.
+with 7 significant digits (float32 parameters carry no more; it halves the files), integers as they are, and
+stored xz-compressed as ``metrics.csv.xz`` (a quarter of the size); every loader reads ``x.csv`` or
+``x.csv.xz`` alike (launch/csv_store.py).
 
     python launch/publish_results.py collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
 
@@ -15,7 +17,7 @@ with 7 significant digits (float32 parameters carry no more; it halves the files
     fig1.png        Figure 1 style: per task a cost panel (threshold dashed) above a return panel, one line per
                     algorithm, mean ± std over seeds (launch/experiment_plots.py); likewise <name>.png for every
                     other folder of run folders in results/ (e.g. results/ablation_targets/)
-    fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv, launch/toy_study.py)
+    fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv.xz, launch/toy_study.py)
     summary.json    the numbers of the tables below
     README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1`` and the
                     other run-folder folders by name, ``toy``): per task and algorithm the final return and final
@@ -35,7 +37,6 @@ next to it); the table also counts the seeds whose own final cost is at most b̄
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import re
 import shutil
@@ -48,14 +49,14 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as a script from a source checkout
     sys.path.insert(0, str(ROOT))
 
+from bench.common import machine  # noqa: E402
+from launch.csv_store import copy_csv_rounded, csv_exists, find_csv  # noqa: E402
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,  # noqa: E402
                                     variant_label)
-from bench.common import machine  # noqa: E402
-from launch.run_experiment import evaluation_outdated  # noqa: E402
 from launch.plots import read_metrics  # noqa: E402
+from launch.run_experiment import evaluation_outdated  # noqa: E402
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
-CSV_DIGITS = 7
 TAIL_FRACTION = 0.1
 TOY_VARIANTS = ("dpdac", "centralized", "unconstrained")
 TOY_NAMES = {"dpdac": "DPDAC (decentralized, linear)", "centralized": "DPDAC, centralized",
@@ -81,27 +82,6 @@ def run_info(run_dir: Path, host: dict) -> dict:
             "machine": host}
 
 
-def _rounded(cell: str, digits: int) -> str:
-    try:
-        int(cell)
-        return cell
-    except ValueError:
-        pass
-    try:
-        return format(float(cell), f".{digits}g")
-    except ValueError:
-        return cell
-
-
-def copy_csv_rounded(src: Path, dst: Path, digits: int = CSV_DIGITS) -> None:
-    """Copy a CSV file with every non-integer number written to ``digits`` significant digits."""
-    with open(src, newline="") as fin, open(dst, "w", newline="") as fout:
-        reader, writer = csv.reader(fin), csv.writer(fout, lineterminator="\n")
-        writer.writerow(next(reader, []))
-        for row in reader:
-            writer.writerow([_rounded(cell, digits) for cell in row])
-
-
 def collect(sources: list[Path], out: Path, say=print, variant: dict | None = None) -> list[Path]:
     """Copy every run folder (one with metrics.csv and experiment.json) below ``sources`` into ``out``, in the
     <task>/<label>/seed<k> layout. ``variant`` (settings such as {"mix_targets": False}) is recorded in the copy's
@@ -112,8 +92,7 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
         source = Path(source)
         if not source.exists():
             raise PublishError(f"{source}: no such folder")
-        for metrics in sorted(source.rglob("metrics.csv")):
-            run_dir = metrics.parent
+        for run_dir in find_csv(source, "metrics.csv"):
             if not (run_dir / "experiment.json").exists():
                 say(f"skipped {run_dir}: no experiment.json (not a run_experiment run folder)")
                 continue
@@ -325,7 +304,7 @@ def load_toy(folder: Path) -> tuple[dict, dict[str, list[dict]]]:
     for variant in TOY_VARIANTS:
         for seed in summary["seeds"]:
             path = folder / f"{variant}_seed{seed}.csv"
-            if not path.exists():
+            if not csv_exists(path):
                 continue
             m = read_metrics(path)
             missing = [c for c in COLUMNS if c not in m]

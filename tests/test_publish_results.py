@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from launch.csv_store import open_csv
 from launch.publish_results import collect, main, report
 from launch.toy_study import COLUMNS
 
@@ -79,10 +80,10 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert len(written) == 3
     copied = results / "fig1" / "formation" / "dpdac-er" / "seed0"
     assert sorted(p.name for p in copied.iterdir()) == ["config.json", "evaluation.json", "experiment.json",
-                                                        "metrics.csv", "run_info.json"]   # no checkpoints, no logs
+                                                        "metrics.csv.xz", "run_info.json"]   # no checkpoints, no logs
     assert "run_dir" not in json.loads((copied / "evaluation.json").read_text())
     assert not (results / "fig1" / "formation" / "dac-er" / "seed0" / "evaluation.json").exists()
-    with open(copied / "metrics.csv", newline="") as f:
+    with open_csv(copied / "metrics.csv") as f:                        # stored compressed, read as plain
         first, second = list(csv.reader(f))[1:3]
     assert first == ["0", "0", "1.5", "0.5", "1.648721", ""]           # 7 significant digits, ints as they are
     assert second == ["1", "1", "1.5", "0.5", "1.648721", "-1.25e-05"]
