@@ -1,7 +1,7 @@
 """Appendix H's toy game learned by the theoretical DPDAC over real processes (issue 4, check 1, second test).
 
 N = 4 agent processes (the toy game needs an even N), b = 1: the optimum of the constrained problem is reward 1
-(min(N/2, b)); the unconstrained optimum would be 2. The in-process study (tests/test_toy_study.py) runs the
+(min(N/2, b)); the unconstrained optimum would be 2. The in-process study (tests/tools/test_toy_study.py) runs the
 same instance; here every agent is its own process, consensus runs over Zenoh every step.
 """
 from __future__ import annotations

@@ -24,6 +24,7 @@ TABLE2 = {
     "formation": dict(M=20000, L=25, b_bar=2, l_Q=5e-3, l_pi=4e-4, l_lambda=3e-5, l_alpha=4e-4),
     "formation3d": dict(M=20000, L=25, b_bar=2, l_Q=5e-3, l_pi=4e-4, l_lambda=3e-5, l_alpha=4e-4),
 }
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"   # the repository's configs/
 SHARED = dict(gamma=0.95, tau=0.01, log_lambda_0=0.5, log_alpha_0=0.0, H_0=-2.0, B=500000, D=256)
 # what the env server writes to metrics.csv (header of a real 3-agent run)
 METRICS_HEADER = ("episode,team_return,team_cost,steps,missing_actions,agents_ready,play_s,episode_s,lambda_mean,"
@@ -51,7 +52,7 @@ def test_each_task_config_holds_table2_and_the_setup(task):
 
 def test_config_files_name_every_table2_key_explicitly():
     for task in TASKS:
-        raw = json.loads((Path(__file__).resolve().parents[1] / "configs" / f"{task}.json").read_text())
+        raw = json.loads((CONFIGS / f"{task}.json").read_text())
         assert set(TABLE2_KEYS) <= set(raw), task
 
 
@@ -74,7 +75,7 @@ def test_the_flags_give_run_swarm_exactly_the_config(tmp_path):
 
 
 def test_an_unknown_key_in_a_file_is_an_error_naming_it(tmp_path):
-    raw = json.loads((Path(__file__).resolve().parents[1] / "configs" / "formation.json").read_text())
+    raw = json.loads((CONFIGS / "formation.json").read_text())
     path = tmp_path / "formation.json"
     path.write_text(json.dumps({**raw, "l_pii": 1e-3}))
     with pytest.raises(ConfigError, match="'l_pii'") as info:
