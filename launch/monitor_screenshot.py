@@ -1,4 +1,4 @@
-"""Save a screenshot of a live monitor's page (docs/monitor.png is made with it; see the README's "Live monitor").
+"""Save a screenshot of a live monitor's page (docs/monitor.png is made with it; see docs/monitor.md).
 
     python launch/monitor_screenshot.py http://127.0.0.1:8765/ docs/monitor.png --episodes 30
 

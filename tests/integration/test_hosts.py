@@ -206,7 +206,7 @@ def test_random_loss_on_one_host_still_finishes(hosts, tmp_path):
     metrics = rows(tmp_path / "a" / "metrics.csv")
     assert [int(r["episode"]) for r in metrics] == list(range(episodes))
     per_agent = agent_rows(tmp_path)
-    # what the system promises under loss (README, "Membership"): an agent logs every episode but one whose start
+    # what the system promises under loss (docs/faults.md, "Membership"): an agent logs every episode but one whose start
     # it did not get (per-step messages are DROP under congestion, and a link can outlive its lease), and the env
     # server's row of such an episode shows it: actions missing, or fewer ready reports than agents. Once failed
     # here under load (agent 2 skipped episode 6 of 20); a quarter of the episodes is the bound for "bounded"

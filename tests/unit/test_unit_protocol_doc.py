@@ -1,6 +1,6 @@
-"""The README's protocol section against the wire: its key table, message signatures, frame layouts and
-rejection reasons are checked against ``swarm_proto``, so a client written from the README reaches the same keys
-and decodes the same bytes (issue 20: the README had drifted from the wire)."""
+"""The protocol's documentation against the wire: the README's key table and message signatures, and
+docs/protocol.md's frame layouts and rejection reasons, are checked against ``swarm_proto``, so a client written
+from them reaches the same keys and decodes the same bytes (issue 20: the README had drifted from the wire)."""
 from __future__ import annotations
 
 import re
@@ -12,13 +12,15 @@ import pytest
 from swarm_proto import keys
 from swarm_proto import messages as m
 
-README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+ROOT = Path(__file__).resolve().parents[2]
+README = (ROOT / "README.md").read_text()
+PROTOCOL = (ROOT / "docs" / "protocol.md").read_text()   # the messages, frames and rejection reasons
 
 
-def _section(title: str) -> str:
-    start = README.index(title)
-    end = README.find("\n## ", start + len(title))
-    return README[start:end if end > 0 else None]
+def _section(title: str, text: str = README) -> str:
+    start = text.index(title)
+    end = text.find("\n## ", start + len(title))
+    return text[start:end if end > 0 else None]
 
 
 def _key_block() -> list[str]:
@@ -91,7 +93,7 @@ def test_every_message_signature_in_the_key_table_names_its_fields_in_order(cls)
 
 
 def test_the_rejection_table_is_the_reject_enum():
-    table = _section("### Messages and validation")
+    table = _section("## Messages and validation", PROTOCOL)
     documented = re.findall(r"^\| `(\w+)` \|", table, flags=re.M)
     assert sorted(documented) == sorted(r.value for r in m.Reject)
 
@@ -100,7 +102,7 @@ TYPE_CODES = {"i": "i32", "q": "i64", "B": "u8", "d": "f64", "H": "u16", "I": "u
 
 
 def _frame_row(part: str) -> list[str]:
-    table = _section("### Messages and validation")
+    table = _section("## Messages and validation", PROTOCOL)
     row = re.search(rf"^\| {part} \| (.*) \|$", table, flags=re.M)
     assert row, f"no frame row for {part}"
     return re.findall(r"\b(i32|i64|u8|u16|u32|f64)\b", row.group(1))
@@ -119,7 +121,7 @@ def test_the_frame_tables_give_the_fixed_fields_of_the_wire_in_order(part, fixed
 
 
 def test_the_documented_magic_and_version_are_the_wire_s():
-    table = _section("### Messages and validation")
+    table = _section("## Messages and validation", PROTOCOL)
     assert f'`b"{m.FRAME_MAGIC.decode()}"`' in table
     assert f"version u8 ({m.SCHEMA_VERSION})" in table
     assert f'`{{"v": {m.SCHEMA_VERSION}, "type", "run", "src", "body"}}`' in table
