@@ -1,28 +1,18 @@
-"""Small helpers shared by the benchmark modules: statistics, machine facts, /proc readings, ports, load."""
+"""Small helpers of the benchmark modules: /proc readings, load, child environments (statistics, ports, the
+machine description and JSON writing come from ``launch.common`` and are re-exported here)."""
 from __future__ import annotations
 
-import json
 import os
-import platform
-import socket
-import subprocess
-import sys
 import time
-from importlib import metadata
 from pathlib import Path
+
+from launch.common import (cores, cpu_model, free_port, machine, med, one_thread, python, stats,  # noqa: F401
+                           version, write_json)
 
 ROOT = Path(__file__).resolve().parent.parent
 PROBE_DIR = Path(__file__).resolve().parent / "_probe"   # holds the sitecustomize that instruments children
 PAGE = os.sysconf("SC_PAGE_SIZE")
 TICK = os.sysconf("SC_CLK_TCK")
-
-
-def one_thread() -> None:
-    """Every benchmark process computes on one thread, as every system process does."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("MKL_NUM_THREADS", "1")
-    import torch
-    torch.set_num_threads(1)
 
 
 def child_env(**extra: str) -> dict[str, str]:
@@ -31,72 +21,8 @@ def child_env(**extra: str) -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", **extra}
 
 
-def stats(values) -> dict:
-    """Median, quartiles, mean, min, max and count of a list of numbers (empty: count 0 only)."""
-    xs = sorted(float(v) for v in values if v == v)
-    if not xs:
-        return {"n": 0}
-
-    def q(p: float) -> float:
-        k = (len(xs) - 1) * p
-        lo, hi = int(k), min(int(k) + 1, len(xs) - 1)
-        return xs[lo] + (xs[hi] - xs[lo]) * (k - lo)
-    return {"n": len(xs), "median": q(0.5), "p25": q(0.25), "p75": q(0.75), "mean": sum(xs) / len(xs),
-            "min": xs[0], "max": xs[-1]}
-
-
-def med(values) -> float:
-    s = stats(values)
-    return s.get("median", float("nan"))
-
-
 def ratio(a: float, b: float) -> float:
     return float(a) / float(b) if b and b == b and a == a else float("nan")
-
-
-def cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:
-        return os.cpu_count() or 1
-
-
-def cpu_model() -> str:
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, timeout=10).stdout
-        for line in out.splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.SubprocessError):
-        pass
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
-def version(dist: str) -> str:
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return "not installed"
-
-
-def machine() -> dict:
-    mem_kb = 0
-    try:
-        for line in Path("/proc/meminfo").read_text().splitlines():
-            if line.startswith("MemTotal:"):
-                mem_kb = int(line.split()[1])
-    except OSError:
-        pass
-    return {"nproc": os.cpu_count(), "cores_available": cores(), "cpu_model": cpu_model(),
-            "memory_gb": round(mem_kb / 2**20, 1), "python": platform.python_version(),
-            "torch": version("torch"), "eclipse_zenoh": version("eclipse-zenoh"), "numpy": version("numpy"),
-            "msgpack": version("msgpack"), "kernel": platform.release(), "platform": platform.platform()}
 
 
 def loadavg() -> list[float]:
@@ -122,12 +48,6 @@ def wait_quiet(max_load: float, poll_s: float = 30.0, max_wait_s: float = 1200.0
                     "polls": seen}
         log(f"1-minute load {load[0]} > {max_load}: waiting {poll_s:.0f} s")
         time.sleep(poll_s)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # --- /proc ------------------------------------------------------------------------------------------------
@@ -181,31 +101,6 @@ def thread_cpu(pid: int) -> dict[str, float]:
         name = "main" if tid == str(pid) else "".join(c if not c.isdigit() else "#" for c in name)
         out[name] = out.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / TICK
     return out
-
-
-def write_json(path: Path, obj) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_default) + "\n")
-    os.replace(tmp, path)
-
-
-def _default(obj):
-    try:
-        import numpy as np
-        if isinstance(obj, np.generic):
-            return obj.item()
-        if isinstance(obj, np.ndarray):
-            return obj.tolist()
-    except ImportError:
-        pass
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"cannot serialise {type(obj).__name__}")
-
-
-def python() -> str:
-    return sys.executable
 
 
 def cpu_snapshot() -> tuple[float, float, float]:

@@ -86,18 +86,19 @@ class Bench:
 
     # --- per N ---------------------------------------------------------------------------------------------
     def measure_n(self, n: int) -> dict:
-        from bench import inprocess, rounds, swarm_runs
+        from bench import micro, rounds, swarm_runs
+        from launch import inprocess
         a = self.args
         quick = a.quick
         res: dict = {"n": n}
         res["inprocess"] = self.section(f"N={n} in-process iteration (N learners, one thread)",
                                         inprocess.training_iteration, n, task=a.task, hidden=a.hidden, seed=a.seed,
                                         iterations=a.iterations or (6 if quick else (20 if n <= 10 else 8)))
-        res["round_compute"] = self.section(f"N={n} round arithmetic and codec", inprocess.round_compute, n,
+        res["round_compute"] = self.section(f"N={n} round arithmetic and codec", micro.round_compute, n,
                                             task=a.task, hidden=a.hidden, seed=a.seed, gate=False)
-        res["replay"] = self.section(f"N={n} replay memory", inprocess.replay_memory, n, task=a.task, hidden=a.hidden,
+        res["replay"] = self.section(f"N={n} replay memory", micro.replay_memory, n, task=a.task, hidden=a.hidden,
                                      gate=False)
-        res["bare_rss"] = self.section(f"N={n} RSS of a bare agent (no Zenoh)", inprocess.bare_agent_rss, n,
+        res["bare_rss"] = self.section(f"N={n} RSS of a bare agent (no Zenoh)", micro.bare_agent_rss, n,
                                        task=a.task, hidden=a.hidden, seed=a.seed,
                                        variants=("learner",) if quick else ("learner", "no_torch_optim"), gate=False)
         vec = self.work / f"vectors_n{n}.npz"
@@ -138,7 +139,8 @@ class Bench:
     def measure_levers(self) -> dict:
         """The fixes the profile points at, applied to the unchanged system through ``bench.probe`` (import-time
         wrappers), measured against the baseline run of the same N in this benchmark."""
-        from bench import inprocess, rounds, swarm_runs
+        from bench import micro, rounds, swarm_runs
+        from launch import inprocess
         a = self.args
         out: dict = {}
         first_train = inprocess.first_training_episode(inprocess.learner_config(a.task, a.hidden).batch_size)
@@ -175,7 +177,8 @@ class Bench:
 
     def measure_monitor(self) -> dict:
         """The N = 10 (``--agents``) iteration with the live monitor on against off, in turns (bench/monitor_pair.py)."""
-        from bench import inprocess, monitor_pair
+        from bench import monitor_pair
+        from launch import inprocess
         a = self.args
         first_train = inprocess.first_training_episode(inprocess.learner_config(a.task, a.hidden).batch_size)
         out = {}
@@ -188,7 +191,8 @@ class Bench:
         return out
 
     def run(self) -> dict:
-        from bench import inprocess, profile, swarm_runs
+        from bench import micro, profile, swarm_runs
+        from launch import inprocess
         a = self.args
         r = self.result
         r["meta"] = {"machine": machine(), "argv": sys.argv[1:], "quick": a.quick, "agents": a.agents,
@@ -208,16 +212,16 @@ class Bench:
             if a.monitor_only:
                 return r
         r["micro"] = {
-            "actor_inference": self.section("actor inference torch vs numpy", inprocess.actor_inference, a.task,
+            "actor_inference": self.section("actor inference torch vs numpy", micro.actor_inference, a.task,
                                             a.hidden, a.seed),
-            "checkpoint": self.section("checkpoint cost (N=10)", inprocess.checkpoint_cost, 10, task=a.task,
+            "checkpoint": self.section("checkpoint cost (N=10)", micro.checkpoint_cost, 10, task=a.task,
                                        hidden=a.hidden, seed=a.seed, gate=False),
             "exit": self.section("agent-like process exit: interpreter finalization vs os._exit",
-                                 inprocess.exit_cost, 10, task=a.task, hidden=a.hidden, seed=a.seed,
+                                 micro.exit_cost, 10, task=a.task, hidden=a.hidden, seed=a.seed,
                                  reps=1 if a.quick else 3, gate=False),
         }
         crit_ns = [3, 10] if a.quick else sorted({3, 10, *[n for n in a.agents if n <= 20]})
-        r["critic"] = {str(n): self.section(f"N={n} GNN vs MLP gradient step", inprocess.critic_step_ratio, n,
+        r["critic"] = {str(n): self.section(f"N={n} GNN vs MLP gradient step", micro.critic_step_ratio, n,
                                             task=a.task, hidden=a.hidden, seed=a.seed,
                                             repeats=6 if a.quick else 15) for n in crit_ns}
         for n in a.agents:
@@ -272,7 +276,8 @@ class Bench:
         run's ACL and the launcher counting refusals) of the same seed and length, back to back so that the
         machine's load changes as little as it can between them, and the secure/plain ratio of the time per
         step (learning off, and training) and per consensus round."""
-        from bench import inprocess, swarm_runs
+        from bench import swarm_runs
+        from launch import inprocess
         a = self.args
         r = self.result
         r["meta"] = {"machine": machine(), "argv": sys.argv[1:], "agents": a.agents,

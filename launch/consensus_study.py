@@ -1,6 +1,6 @@
 """In one process: N DPDAC-ER learners, one gradient step and one consensus round per episode, to see what the
 consensus does to the critics. No Zenoh, no processes: the same Learner, replay, Metropolis weights and mix as
-the swarm, stepped in turn (the loop of bench/inprocess.py).
+the swarm, stepped in turn (the loop of launch/inprocess.py).
 
     python launch/consensus_study.py --variants literal mixed-targets none --episodes 1000 --out runs/consensus
 
@@ -43,7 +43,7 @@ def run_variant(variant: str, n: int, task: str, episodes: int, seed: int, hidde
     from agent_node.config import LearnerConfig
     from agent_node.learner import Learner
     from agent_node.replay import EpisodeReplay
-    from bench.inprocess import consensus_step, play_episode
+    from launch.inprocess import consensus_step, play_episode
     from swarm_tasks import make_env
 
     env = make_env(task, n_agents=n, max_cycles=25)

@@ -47,9 +47,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from swarm_proto.config import PAPER_TASKS
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "configs"
-TASKS = ("aggregation", "swapping", "formation", "formation3d")
+TASKS = PAPER_TASKS
 META_KEYS = ("task", "source")
 
 

@@ -50,7 +50,8 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,  # noqa: E402
                                     variant_label)
-from bench.common import machine  # noqa: E402
+from launch.common import machine  # noqa: E402
+from launch.experiment_config import TASKS  # noqa: E402
 from launch.run_experiment import evaluation_outdated  # noqa: E402
 from launch.plots import read_metrics  # noqa: E402
 
@@ -61,7 +62,6 @@ TOY_VARIANTS = ("dpdac", "centralized", "unconstrained")
 TOY_NAMES = {"dpdac": "DPDAC (decentralized, linear)", "centralized": "DPDAC, centralized",
              "unconstrained": "unconstrained (Hu et al.)"}
 ALGO_ORDER = ("dpdac-er", "dpdac", "masac-lag", "dac-er", "masac")
-TASK_ORDER = ("aggregation", "swapping", "formation", "formation3d")
 WALL_RE = re.compile(r"^wall time ([0-9.]+) s$", re.M)
 
 
@@ -161,7 +161,7 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
 def _group_order(key: tuple[str, str]) -> tuple:
     task, label = key
     algo = label.split("+")[0]
-    return (TASK_ORDER.index(task) if task in TASK_ORDER else 99,
+    return (TASKS.index(task) if task in TASKS else 99,
             ALGO_ORDER.index(algo) if algo in ALGO_ORDER else 99, label)
 
 

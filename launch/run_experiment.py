@@ -55,6 +55,7 @@ if str(ROOT) not in sys.path:  # run as a script from a source checkout
 from agent_node.algorithms import algo as algo_spec  # noqa: E402
 from launch.experiment_config import (CONFIG_DIR, TASKS, ConfigError, config_path, differences,  # noqa: E402
                                       load_config, parse_overrides, to_flags)
+from launch.common import write_json  # noqa: E402
 from launch.experiment_plots import variant_label  # noqa: E402
 
 LAUNCHER = ROOT / "launch" / "run_swarm.py"
@@ -296,7 +297,7 @@ class GridRunner:
         previous = json.loads(exp.read_text()) if state == "resume" and exp.exists() else {}
         record["created"] = previous.get("created", _now())
         record["attempts"] = [*previous.get("attempts", []), {"started": _now(), "state": state}]
-        _write_json(exp, record)
+        write_json(exp, record)
         cmd = [sys.executable, str(LAUNCHER), *entry.flags(), "--quiet"]
         if state == "resume":
             cmd += ["--resume", str(d)]
@@ -345,7 +346,7 @@ class GridRunner:
         exp = e.run_dir / "experiment.json"
         record = json.loads(exp.read_text())
         record["attempts"][-1].update(ended=_now(), returncode=rc, episodes=done)
-        _write_json(exp, record)
+        write_json(exp, record)
         took = fmt_duration(time.monotonic() - r.started)
         if rc == 0 and done >= e.episodes:
             self.outcome[e.name] = "finished"
@@ -486,12 +487,6 @@ def _now() -> str:
     return datetime.datetime.now().isoformat(timespec="seconds")
 
 
-def _write_json(path: Path, obj) -> None:
-    tmp = Path(f"{path}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=str))
-    os.replace(tmp, path)
-
-
 # --- after the grid: evaluation summary and the combined plot ---------------------------------------------------
 def evaluation_outdated(run_dir: Path) -> bool:
     """Whether a checkpoint of the run was written after its (existing) evaluation.json."""
@@ -613,7 +608,7 @@ def write_summary(entries: list[Entry], out_dir: Path, episodes: int, stem: str 
     rows.sort(key=lambda r: (r["task"], r["label"], r["seed"]))
     groups = summarize(rows)
     out_dir.mkdir(parents=True, exist_ok=True)
-    _write_json(js, {"written": _now(), "eval_episodes": episodes, "groups": groups, "runs": rows})
+    write_json(js, {"written": _now(), "eval_episodes": episodes, "groups": groups, "runs": rows})
     md.write_text(summary_markdown(groups, rows))
     return js, md, groups
 

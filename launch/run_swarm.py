@@ -21,7 +21,6 @@ import logging
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -36,6 +35,7 @@ from agent_node.algorithms import algo  # noqa: E402
 from agent_node.config import LearnerConfig  # noqa: E402
 from agent_node.link import EXIT_UNRECOVERABLE  # noqa: E402
 from env_server.server import EnvConfig, count_rows  # noqa: E402
+from launch.common import free_port, write_json  # noqa: E402,F401 - free_port: the tests take it from here
 from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule  # noqa: E402
 from launch.plots import plot_run, read_metrics  # noqa: E402
 from launch import secure  # noqa: E402
@@ -57,18 +57,6 @@ SKIPPED_FLAGS = {RunConfig: ("resume",), LearnerConfig: ("safe", "entropy", "loc
 def _linear_config():
     from agent_node.linear import LinearConfig
     return LinearConfig
-
-
-def write_json(path: Path, obj) -> None:
-    tmp = Path(f"{path}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True))
-    os.replace(tmp, path)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 ROLES = ("env", "topology", "agents")
@@ -250,7 +238,7 @@ class Swarm:
         self.down.discard(name)
         pids = self.out / "pids.json"
         known = json.loads(pids.read_text()) if pids.exists() else {}
-        write_json(pids, {**known, name: self.procs[name].pid})
+        write_json(pids, {**known, name: self.procs[name].pid}, sort_keys=True)
 
     def failed(self) -> list[tuple[str, int]]:
         return [(n, p.returncode) for n, p in self.procs.items() if n not in self.down and p.poll() not in (None, 0)]

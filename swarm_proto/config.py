@@ -158,7 +158,9 @@ def settings_differences(mine: dict[str, dict[str, Any]], theirs: dict[str, dict
     return out[:limit] + ([f"... and {len(out) - limit} more"] if len(out) > limit else [])
 
 
-BUILTIN_TASKS = ("aggregation", "swapping", "formation", "formation3d", "toy")
+# the one list of task names: the paper's four (the experiment grid's and the results tables' order) and the toy
+PAPER_TASKS = ("aggregation", "swapping", "formation", "formation3d")
+BUILTIN_TASKS = (*PAPER_TASKS, "toy")
 
 
 @dataclasses.dataclass

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from pettingzoo import ParallelEnv
 
+from swarm_proto.config import BUILTIN_TASKS
 from swarm_tasks.aggregation import AggregationEnv
 from swarm_tasks.formation import FormationEnv
 from swarm_tasks.swapping import SwappingEnv
 from swarm_tasks.toy import ToyEnv, optimal_reward
 
-TASK_NAMES = ("aggregation", "swapping", "formation", "formation3d", "toy")
+TASK_NAMES = BUILTIN_TASKS
 
 __all__ = [
     "TASK_NAMES",

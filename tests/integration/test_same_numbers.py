@@ -2,7 +2,7 @@
 compares the same algorithm, not a cheaper one.
 
 A real 3-agent run (real processes, real Zenoh on loopback, no faults, generous timeouts) against the benchmark's
-reference (``bench/inprocess.py``: the same env, N learners one after another in one process, a consensus round
+reference (``launch/inprocess.py``: the same env, N learners one after another in one process, a consensus round
 per episode with ``consensus.mix``), both from the run's own config.json and seed. After 10 training iterations
 every agent's actor, reward and cost critics (with targets) and λ agree with its in-process twin to 1e-5.
 
@@ -23,7 +23,7 @@ from agent_node import checkpoint
 from agent_node.config import LearnerConfig
 from agent_node.learner import Learner
 from agent_node.replay import EpisodeReplay
-from bench.inprocess import consensus_step, play_episode
+from launch.inprocess import consensus_step, play_episode
 from swarm_helpers import FAST, config, id_list, launcher_log, rows, run
 from swarm_proto.config import RunConfig, read_section
 from swarm_tasks import make_env
