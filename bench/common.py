@@ -1,13 +1,11 @@
 """Small helpers of the benchmark modules: /proc readings, load, child environments (statistics, ports, the
-machine description and JSON writing come from ``launch.common`` and are re-exported here)."""
+machine description and JSON writing are in ``launch.common``)."""
 from __future__ import annotations
 
 import os
 import time
 from pathlib import Path
 
-from launch.common import (cores, cpu_model, free_port, machine, med, one_thread, python, stats,  # noqa: F401
-                           version, write_json)
 
 ROOT = Path(__file__).resolve().parent.parent
 PROBE_DIR = Path(__file__).resolve().parent / "_probe"   # holds the sitecustomize that instruments children

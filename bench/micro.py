@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from launch import spawn
 from launch.common import med, one_thread
 from launch.inprocess import EPISODE_LENGTH, learner_config, one_learner, task_dims
 
@@ -192,14 +193,13 @@ def bare_agent_rss(n: int, *, task: str, hidden: int, seed: int,
     step; and, as the lever, the same networks trained one step with a hand-written Adam (no torch.optim, whose
     first use imports torch._dynamo)."""
     import json
-    import subprocess
 
-    from bench.common import ROOT, child_env, python
+    from bench.common import ROOT, child_env
     out = {}
     for variant in variants:
-        res = subprocess.run([python(), "-m", "bench.micro", "--bare-rss", str(n), "--variant", variant,
-                              "--task", task, "--hidden", str(hidden), "--seed", str(seed)], capture_output=True,
-                             text=True, env=child_env(), cwd=str(ROOT), timeout=300)
+        res = spawn.run(spawn.module_command("bench.micro", "--bare-rss", str(n), "--variant", variant, "--task", task,
+                                             "--hidden", str(hidden), "--seed", str(seed)),
+                        env=child_env(), cwd=ROOT, timeout=300)
         if res.returncode != 0:
             out[variant] = {"error": res.stderr[-500:]}
         else:
@@ -211,16 +211,15 @@ def exit_cost(n: int, *, task: str, hidden: int, seed: int, reps: int = 3) -> di
     """How long a process holding an agent's Learner (torch, torch.optim and so torch._dynamo imported) takes to
     end after its last line: normal interpreter finalization (what an agent does) vs ``os._exit``."""
     import json
-    import subprocess
 
-    from bench.common import ROOT, child_env, python
+    from bench.common import ROOT, child_env
     out = {}
     for mode in ("normal", "os_exit"):
         times = []
         for _ in range(reps):
-            res = subprocess.run([python(), "-m", "bench.micro", "--bare-rss", str(n), "--task", task, "--hidden",
-                                  str(hidden), "--seed", str(seed), "--exit", mode], capture_output=True, text=True,
-                                 env=child_env(), cwd=str(ROOT), timeout=300)
+            res = spawn.run(spawn.module_command("bench.micro", "--bare-rss", str(n), "--task", task, "--hidden",
+                                                 str(hidden), "--seed", str(seed), "--exit", mode),
+                            env=child_env(), cwd=ROOT, timeout=300)
             end = time.monotonic()
             if res.returncode == 0:
                 times.append(end - json.loads(res.stdout.strip().splitlines()[-1])["end_monotonic"])

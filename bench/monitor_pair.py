@@ -17,7 +17,8 @@ import urllib.request
 from pathlib import Path
 
 from bench import swarm_runs
-from bench.common import ratio, stats
+from bench.common import ratio
+from launch.common import stats
 
 URL = re.compile(r"monitor: (http://[0-9.]+:[0-9]+/)")
 

@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import re
 import shutil
-import subprocess
 import sys
 from collections import Counter
 from pathlib import Path
 
 from bench.common import ROOT
+from launch import spawn
 
 FRAME = re.compile(r"^(?P<func>.*?) \((?P<file>[^()]*?)(?::(?P<line>\d+))?\)$")
 # Two views of every sample: the iteration phase it belongs to (outermost matching frame) and the operation
@@ -42,12 +42,12 @@ def available() -> bool:
     return executable() is not None
 
 
-def start(pid: int, out: Path, duration_s: float, rate: int = 100, idle: bool = False) -> subprocess.Popen:
+def start(pid: int, out: Path, duration_s: float, rate: int = 100, idle: bool = False) -> spawn.Popen:
     cmd = [executable() or "py-spy", "record", "--pid", str(pid), "--duration", str(max(1, int(duration_s))), "--rate", str(rate),
            "--format", "raw", "--nonblocking", "-o", str(out)]
     if idle:
         cmd.append("--idle")
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return spawn.start(cmd, stdout=spawn.DEVNULL)
 
 
 def _short(frame: str) -> tuple[str, str]:

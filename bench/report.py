@@ -129,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     r = json.loads(path.read_text())
     print(render(r))
     if rewrite:   # store the recomputed derived figures (raw measurements untouched)
-        from bench.common import write_json
+        from launch.common import write_json
         write_json(path, r)
     return 0
 

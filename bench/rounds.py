@@ -24,10 +24,8 @@ import json
 import os
 import selectors
 import shutil
-import signal
 import socket
 import struct
-import subprocess
 import sys
 import time
 import uuid
@@ -35,7 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.common import ROOT, child_env, free_port, med, python, stats
+from bench.common import ROOT, child_env
+from launch import spawn
+from launch.common import free_port, med, python, stats
 
 now = time.monotonic
 STARTED = now()
@@ -48,7 +48,7 @@ def consensus_payloads(n: int, task: str, hidden: int, seed: int, out: Path) -> 
     workers; returns the sizes."""
     from agent_node.config import LearnerConfig
     from agent_node.learner import Learner
-    from bench.common import one_thread
+    from launch.common import one_thread
     from swarm_tasks import make_env
     one_thread()
     env = make_env(task, n_agents=n)
@@ -290,7 +290,7 @@ def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
         probe.install(None, probe_levers, config=str(wd / "config.json"))
     from agent_node.link import AgentLink
     from agent_node.node import AgentNode
-    from bench.common import one_thread
+    from launch.common import one_thread
     from swarm_proto.messages import Ack
     from swarm_transport import open_session
     one_thread()
@@ -406,14 +406,13 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
             "levers": levers}
     (wd / "spec.json").write_text(json.dumps(spec))
     env = child_env(GLOO_SOCKET_IFNAME="lo")
-    procs: dict[str, subprocess.Popen] = {}
+    procs: dict[str, spawn.Popen] = {}
     logs = []
 
-    def spawn(name: str, args: list[str]) -> None:
+    def child(name: str, args: list[str]) -> None:
         fh = open(wd / f"{name}.log", "w")
         logs.append(fh)
-        procs[name] = subprocess.Popen([python(), *args], stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                       cwd=str(ROOT))
+        procs[name] = spawn.start([python(), *args], log=fh, env=env, cwd=ROOT)
 
     def check(deadline: float, what: str) -> None:
         bad = [k for k, p in procs.items() if p.poll() not in (None, 0)]
@@ -430,7 +429,7 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
             from swarm_proto.config import RunConfig, write_config
             from swarm_proto.net import NetConfig
             from topology.service import TopologyConfig
-            spawn("hub", ["-m", "bench.rounds", "--worker", "hub", "--dir", str(wd)])
+            child("hub", ["-m", "bench.rounds", "--worker", "hub", "--dir", str(wd)])
             deadline = now() + timeout_s
             while not (wd / "ready_hub").exists():
                 check(deadline, "the rendezvous")
@@ -441,9 +440,9 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
                 "net": NetConfig(rendezvous=f"tcp/127.0.0.1:{spec['port']}", shared_memory="shm_off" not in levers),
                 "topology": TopologyConfig(graph="random", density=density),
                 "learner": LearnerConfig(hidden=hidden).resolved(task)})
-            spawn("topology", ["-m", "topology", "--config", str(wd / "config.json")])
+            child("topology", ["-m", "topology", "--config", str(wd / "config.json")])
         for i in range(n):
-            spawn(f"rank{i}", ["-m", "bench.rounds", "--worker", method, "--rank", str(i), "--dir", str(wd)])
+            child(f"rank{i}", ["-m", "bench.rounds", "--worker", method, "--rank", str(i), "--dir", str(wd)])
         deadline = now() + timeout_s
         while not all((wd / f"ready_{i}").exists() for i in range(n)):
             check(deadline, "the workers to be ready")
@@ -463,18 +462,9 @@ def run_method(method: str, n: int, *, rounds: int, task: str, hidden: int, seed
         for name, p in procs.items():
             if name == "topology":
                 continue
-            try:
-                p.wait(timeout=max(0.1, end - now()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+            spawn.reap(p, end - now())
         if "topology" in procs:
-            procs["topology"].send_signal(signal.SIGTERM)
-            try:
-                procs["topology"].wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                procs["topology"].kill()
-                procs["topology"].wait()
+            spawn.stop(procs["topology"], 5)
         for fh in logs:
             fh.close()
     out = summarise(method, n, results, spec, setup_s)

@@ -28,7 +28,9 @@ import traceback
 from pathlib import Path
 
 from bench import common
-from bench.common import cores, loadavg, machine, ratio
+from bench.common import loadavg, ratio
+from launch import common as launch_common
+from launch.common import cores, machine
 
 TARGETS = {   # issue 16
     "iteration_vs_single_process": 1.0,      # N = 3 and 10 (moonshot 0.7 at N = 10: the swarm has two cores)
@@ -139,7 +141,7 @@ class Bench:
     def measure_levers(self) -> dict:
         """The fixes the profile points at, applied to the unchanged system through ``bench.probe`` (import-time
         wrappers), measured against the baseline run of the same N in this benchmark."""
-        from bench import micro, rounds, swarm_runs
+        from bench import rounds, swarm_runs
         from launch import inprocess
         a = self.args
         out: dict = {}
@@ -205,7 +207,7 @@ class Bench:
                        "episode_length": inprocess.EPISODE_LENGTH,
                        "batch": inprocess.learner_config(a.task, a.hidden).batch_size, "threads": 1,
                        "cores": cores()}
-        common.one_thread()
+        launch_common.one_thread()
         if a.monitor_pairs:
             r["monitor"] = self.measure_monitor()
             self.save()
@@ -268,7 +270,7 @@ class Bench:
         return r
 
     def save(self) -> None:
-        common.write_json(Path(self.args.out), self.result)
+        launch_common.write_json(Path(self.args.out), self.result)
 
     # --- the secure mode's cost (--secure-cost) -----------------------------------------------------------
     def run_secure_cost(self) -> dict:
@@ -284,7 +286,7 @@ class Bench:
                      "started": time.strftime("%Y-%m-%d %H:%M:%S"), "load_at_start": loadavg()}
         if a.max_load > 0:
             r["meta"]["quiet_wait"] = common.wait_quiet(a.max_load, poll_s=30, max_wait_s=a.max_wait, log=self.log)
-        common.one_thread()
+        launch_common.one_thread()
         first_train = inprocess.first_training_episode(inprocess.learner_config(a.task, a.hidden).batch_size)
         episodes = first_train + (a.train_episodes or 15)
         r["secure"] = {}

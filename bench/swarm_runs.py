@@ -6,14 +6,15 @@ import csv
 import json
 import os
 import shutil
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
 from bench import profile
-from bench.common import PROBE_DIR, ROOT, child_env, med, proc_cpu, proc_mem, python, stats, thread_cpu
+from bench.common import PROBE_DIR, ROOT, child_env, proc_cpu, proc_mem, thread_cpu
+from launch import spawn
+from launch.common import med, stats
 
 now = time.monotonic
 
@@ -63,19 +64,19 @@ def run(n: int, *, task: str, episodes: int, first_train: int, out: Path, seed: 
         env["DPDAC_BENCH_PROBE"] = str(out / "probe")
     if levers:
         env["DPDAC_BENCH_LEVERS"] = levers
-    cmd = [python(), str(ROOT / "launch" / "run_swarm.py"), "--agents", str(n), "--task", task, "--episodes",
-           str(episodes), "--out", str(out), "--seed", str(seed), "--quiet", *(extra or [])]
+    cmd = spawn.module_command("launch.run_swarm", "--agents", str(n), "--task", task, "--episodes", str(episodes),
+                               "--out", str(out), "--seed", str(seed), "--quiet", *(extra or []))
     metrics = out / "metrics.csv"
     launched = now()
     logf = open(out / "launcher.log", "w")
-    proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env, cwd=str(ROOT))
+    proc = spawn.start(cmd, log=logf, env=env, cwd=ROOT)
     mem_samples: list[dict] = []      # {"t", "rows", "mem": {name: {...}}}
     cpu_marks: dict[str, dict] = {}
     # CPU marks: o0-o1 the learning-off episodes (step loop), a-b the training episodes
     mark_rows = {"o0": 1, "o1": max(2, min(first_train, episodes) - 1)}
     if first_train + 3 < episodes:
         mark_rows.update(a=first_train + 2, b=episodes - 1)
-    spies: list[tuple[str, subprocess.Popen, Path]] = []
+    spies: list[tuple[str, spawn.Popen, Path]] = []
     first_row_t = done_t = None
     exited: dict[str, float] = {}
     last_mem = 0.0
@@ -122,7 +123,7 @@ def run(n: int, *, task: str, episodes: int, first_train: int, out: Path, seed: 
         for _, sp, _ in spies:
             try:
                 sp.wait(timeout=profile_s + 30)
-            except subprocess.TimeoutExpired:
+            except spawn.TimeoutExpired:
                 sp.kill()
     wall = now() - launched
     launcher_log = (out / "launcher.log").read_text()

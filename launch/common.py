@@ -80,6 +80,13 @@ def cores() -> int:
 
 
 def cpu_model() -> str:
+    from launch import spawn
+    try:
+        for line in spawn.run(["lscpu"], timeout=10).stdout.splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except (OSError, spawn.SubprocessError):
+        pass
     for line in _read_lines("/proc/cpuinfo"):
         if line.startswith("model name"):
             return line.split(":", 1)[1].strip()

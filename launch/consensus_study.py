@@ -2,7 +2,7 @@
 consensus does to the critics. No Zenoh, no processes: the same Learner, replay, Metropolis weights and mix as
 the swarm, stepped in turn (the loop of launch/inprocess.py).
 
-    python launch/consensus_study.py --variants literal mixed-targets none --episodes 1000 --out runs/consensus
+    python -m launch.consensus_study --variants literal mixed-targets none --episodes 1000 --out runs/consensus
 
 Variants:
 
@@ -21,16 +21,13 @@ from __future__ import annotations
 
 import argparse
 import csv
-import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
+from launch import spawn
+
 
 VARIANTS = ("literal", "mixed-targets", "none")
 COLUMNS = ("episode", "team_return", "team_cost", "loss_critic_r", "loss_actor", "alpha", "lambda")
@@ -140,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(v, a.agents, a.task, a.episodes, a.seed, a.hidden, a.critic, a.density, a.buffer_size, a.out)
             for v in a.variants]
     if a.workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(min(a.workers, len(jobs))) as pool:
+        with spawn.process_pool(min(a.workers, len(jobs))) as pool:
             paths = dict(zip(a.variants, pool.map(_job, jobs)))
     else:
         paths = {v: _job(j) for v, j in zip(a.variants, jobs)}

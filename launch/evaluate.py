@@ -1,6 +1,6 @@
 """Evaluate a trained run: every agent's checkpoint (or the central one) in ONE process, no Zenoh, no swarm.
 
-    python launch/evaluate.py RUN_DIR [RUN_DIR ...] [--episodes 10]
+    python -m launch.evaluate RUN_DIR [RUN_DIR ...] [--episodes 10]
 
 The learners are rebuilt as the agent nodes build them (``agent_node/node.py``, ``AgentNode.build``): their
 settings from RUN_DIR/config.json, which learners exist from RUN_DIR/models/*.json, their parameters from
@@ -34,13 +34,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
-
-from agent_node.algorithms import algo  # noqa: E402
-from agent_node.config import LearnerConfig  # noqa: E402
-from swarm_proto.config import RunConfig, read_section  # noqa: E402
+from agent_node.algorithms import algo
+from agent_node.config import LearnerConfig
+from swarm_proto.config import RunConfig, read_section
 
 EVAL_SEED_BASE = 1_000_000_000
 TRAIN_TAIL = 10   # training episodes the report compares with

@@ -2,7 +2,7 @@
 (lower row), as in the paper's Figure 1; one line per algorithm (or variant), the mean over seeds of the
 smoothed per-seed curves with a ± one standard deviation band, and the cost threshold b̄ drawn dashed.
 
-    python launch/experiment_plots.py runs/small --out runs/small/curves.png [--smooth 20]
+    python -m launch.experiment_plots runs/small --out runs/small/curves.png [--smooth 20]
 
 A run folder is any folder with a ``metrics.csv``. What it is comes from ``experiment.json`` (written by
 ``launch/run_experiment.py``: task, algorithm, variant, seed, resolved config) or, for a folder made by
@@ -20,11 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
-
-from launch.plots import read_metrics, smooth  # noqa: E402
+from launch.plots import read_metrics, smooth
 
 # metrics.csv columns the learning curves need (the env server writes them: team-average undiscounted sums)
 REQUIRED_COLUMNS = ("episode", "team_return", "team_cost")

@@ -1,8 +1,8 @@
 """The paper's figures, one command each: run the figure's grid (resumable), then plot and evaluate it.
 
-    python launch/figures.py fig1 --out runs/paper                 # Figure 1 at the paper's scale
-    python launch/figures.py fig5 fig9 --out runs/paper --seeds 0 1 --set M=2000
-    python launch/figures.py fig1 --out runs/paper --plot-only      # re-plot what is there (partial runs too)
+    python -m launch.figures fig1 --out runs/paper                 # Figure 1 at the paper's scale
+    python -m launch.figures fig5 fig9 --out runs/paper --seeds 0 1 --set M=2000
+    python -m launch.figures fig1 --out runs/paper --plot-only      # re-plot what is there (partial runs too)
 
 Figures (the paper's numbering; runs from ``configs/<task>.json``, five seeds 0-4 by default, as the paper's
 "five independent trials"):
@@ -33,13 +33,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
-
-from launch import experiment_plots as plots  # noqa: E402
-from launch.experiment_config import CONFIG_DIR, ConfigError  # noqa: E402
-from launch.run_experiment import (Entry, GridRunner, count_episodes, finish_grid, make_entry,  # noqa: E402
+from launch import experiment_plots as plots
+from launch.experiment_config import CONFIG_DIR, ConfigError
+from launch.run_experiment import (Entry, GridRunner, count_episodes, finish_grid, make_entry,
                                    report_outcomes)
 
 MAIN_TASKS = ("aggregation", "swapping", "formation")

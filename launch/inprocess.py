@@ -9,9 +9,7 @@ Everything here is the system's own code (``agent_node.learner.Learner``, ``Epis
 from __future__ import annotations
 
 import math
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 

@@ -1,6 +1,6 @@
 """Generate a CA, one certificate per process, and one Zenoh config file per process for a secure run.
 
-    python launch/make_certs.py --out ~/dpdac-certs/run01 --agents 3 --run-id run01 --host 127.0.0.1
+    python -m launch.make_certs --out ~/dpdac-certs/run01 --agents 3 --run-id run01 --host 127.0.0.1
 
 writes into the folder (created mode 0700; keep it outside the checkout, or under an ignored ``certs/``):
 
@@ -17,7 +17,7 @@ writes into the folder (created mode 0700; keep it outside the checkout, or unde
 
 Then start the run with TLS endpoints and the per-process file (``{name}`` is replaced by each process's name)::
 
-    python launch/run_swarm.py --agents 3 --run-id run01 --secure --certs ~/dpdac-certs/run01 ...
+    python -m launch.run_swarm --agents 3 --run-id run01 --secure --certs ~/dpdac-certs/run01 ...
 
 (``run_swarm --secure`` alone makes all of this itself, with a fresh CA, in ``<out>/certs/``; this tool is for
 runs over several hosts, which must share one CA.) Without ``--run-id`` a fresh one is drawn and printed. A
@@ -69,15 +69,11 @@ import json
 import os
 import secrets
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
-
-from swarm_proto import keys  # noqa: E402
+from launch import spawn
+from swarm_proto import keys
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "declare_queryable", "reply", "liveliness_token",
                 "declare_liveliness_subscriber", "liveliness_query"]
@@ -94,7 +90,7 @@ def _openssl(*args: str, cwd: Path) -> None:
     exe = shutil.which("openssl")
     if exe is None:
         raise SystemExit("make_certs: the openssl command is not installed (e.g. apt-get install openssl)")
-    proc = subprocess.run([exe, *args], cwd=str(cwd), capture_output=True, text=True)
+    proc = spawn.run([exe, *args], cwd=cwd)
     if proc.returncode != 0:
         raise SystemExit(f"make_certs: openssl {' '.join(args[:2])} failed:\n{proc.stderr.strip()}")
 
@@ -429,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
     flags = (f"--secure --certs {out}" if args.auth == "cert"
              else f"--rendezvous tcp/{hosts[0]}:7447 --zenoh-config '{out}/{{name}}.json5'")
     print(f"wrote {'a CA, certificates and ' if args.auth == 'cert' else 'passwords.txt and '}{len(names)} "
-          f"process configs for run {run_id} to {out}\nstart the run with:\n  python launch/run_swarm.py "
+          f"process configs for run {run_id} to {out}\nstart the run with:\n  python -m launch.run_swarm "
           f"--agents {args.agents} --run-id {run_id} {flags}")
     return 0
 

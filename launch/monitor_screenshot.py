@@ -1,6 +1,6 @@
 """Save a screenshot of a live monitor's page (docs/monitor.png is made with it; see the README's "Live monitor").
 
-    python launch/monitor_screenshot.py http://127.0.0.1:8765/ docs/monitor.png --episodes 30
+    python -m launch.monitor_screenshot http://127.0.0.1:8765/ docs/monitor.png --episodes 30
 
 Waits until the page shows ``--episodes`` episodes, then saves a PNG of the page in headless Chromium (the
 system's chromium and chromedriver, driven by selenium from the test extra), reduced to a 256-colour palette.

@@ -1,7 +1,7 @@
 """How much a compromised agent can do to its neighbours, and what the defences cost: real swarms (one process per
 agent, Zenoh on loopback) of the same seed, with and without a poisoning agent and each defence.
 
-    python launch/poison_study.py --out runs/poison --episodes 200
+    python -m launch.poison_study --out runs/poison --episodes 200
 
 The poisoning agent (``--poison-agents``, red-team fault injection) acts, learns and mixes honestly, but serves
 its neighbours λ = λ_max and every other parameter group moved ``--poison-scale`` times its norm in a random
@@ -28,11 +28,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from launch import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -99,14 +100,14 @@ def main(argv: list[str] | None = None) -> int:
     for variant in args.variants:
         run = args.out / variant
         if not (run / "metrics.csv").exists() or len(read_rows(run / "metrics.csv")) < args.episodes:
-            cmd = [sys.executable, str(ROOT / "launch" / "run_swarm.py"), "--quiet",
+            cmd = spawn.module_command("launch.run_swarm", "--quiet",
                    "--agents", str(args.agents), "--task", args.task, "--episodes", str(args.episodes),
                    "--gradient-steps", str(args.gradient_steps), "--seed", str(args.seed),
                    "--round-timeout-s", str(args.round_timeout_s),
-                   *variant_flags(variant, args.clip, args.distance, args.poisoner, args.poison_scale)]
+                   *variant_flags(variant, args.clip, args.distance, args.poisoner, args.poison_scale))
             cmd += ["--resume", str(run)] if (run / "config.json").exists() else ["--out", str(run)]
-            print(f"[{variant}] {' '.join(cmd[2:])}", flush=True)
-            rc = subprocess.call(cmd, cwd=str(ROOT))
+            print(f"[{variant}] {' '.join(cmd[3:])}", flush=True)
+            rc = spawn.call(cmd, cwd=ROOT)
             if rc != 0:
                 print(f"[{variant}] run_swarm exited {rc}; see {run}/logs", file=sys.stderr)
                 return rc

@@ -8,7 +8,7 @@ run_swarm.log, the machine) and, where the grid evaluated the run, ``evaluation.
 evaluation of launch/evaluate.py). Checkpoints, replay buffers and logs stay behind. The CSV's numbers are copied
 with 7 significant digits (float32 parameters carry no more; it halves the files), integers as they are.
 
-    python launch/publish_results.py collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
+    python -m launch.publish_results collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
 
 ``report`` reads only the committed files and rewrites, in ``results/``:
 
@@ -27,7 +27,7 @@ with 7 significant digits (float32 parameters carry no more; it halves the files
                     cost and the policies' entropy against H_0, pre-tanh std, |tanh(mean)| and α; the prose
                     around the blocks is left as it is
 
-    python launch/publish_results.py report results
+    python -m launch.publish_results report results
 
 "Holds" means the mean over seeds of the final cost is at most b̄, strictly (the margin cost − b̄ is printed
 next to it); the table also counts the seeds whose own final cost is at most b̄. A run that has not done all its episodes is reported with the episodes it did.
@@ -45,15 +45,13 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
 
-from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,  # noqa: E402
+from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,
                                     variant_label)
-from launch.common import machine  # noqa: E402
-from launch.experiment_config import TASKS  # noqa: E402
-from launch.run_experiment import evaluation_outdated  # noqa: E402
-from launch.plots import read_metrics  # noqa: E402
+from launch.common import machine
+from launch.experiment_config import TASKS
+from launch.run_experiment import evaluation_outdated
+from launch.plots import read_metrics
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
 CSV_DIGITS = 7

@@ -1,6 +1,6 @@
 """Record one episode of a trained run to a GIF (the paper's Figure 4 shows such episodes' last frames).
 
-    python launch/render.py RUN_DIR --out RUN_DIR/episode.gif [--seed K] [--last-frame end.png]
+    python -m launch.render RUN_DIR --out RUN_DIR/episode.gif [--seed K] [--last-frame end.png]
 
 The policies are the run's checkpoints, rebuilt in this process and acting deterministically, exactly as
 ``launch/evaluate.py`` does (``TeamPolicy``); the task is drawn with its ``render_mode="rgb_array"``
@@ -17,11 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
-
-from launch.evaluate import EvalError, TeamPolicy, episode_seed  # noqa: E402
+from launch.evaluate import EvalError, TeamPolicy, episode_seed
 
 
 def render_run(run_dir: Path, out: Path, seed_index: int = 0, last_frame: Path | None = None) -> dict:

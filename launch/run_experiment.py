@@ -1,6 +1,6 @@
 """Run a grid of algorithms × tasks × seeds (× swept settings) through run_swarm, then plot and evaluate it.
 
-    python launch/run_experiment.py --tasks formation --algos dpdac-er dac-er --seeds 0 1 \\
+    python -m launch.run_experiment --tasks formation --algos dpdac-er dac-er --seeds 0 1 \\
         --set M=30 D=25 B=5000 hidden=32 --out runs/small
 
 Each run starts from the task's config (``configs/<task>.json``: the paper's Table 2, see
@@ -9,7 +9,7 @@ Each run starts from the task's config (``configs/<task>.json``: the paper's Tab
 
     OUT/<task>/<algo>/seed<k>/            (a swept setting: OUT/<task>/<algo>+<key>=<value>/seed<k>/)
 
-started as ``python launch/run_swarm.py ... --out RUN_DIR`` in a subprocess (its output goes to
+started as ``python -m launch.run_swarm ... --out RUN_DIR`` in a subprocess (its output goes to
 RUN_DIR/run_swarm.log), one after another or ``--parallel K`` at a time. Besides what run_swarm writes there
 (config.json, metrics.csv, checkpoints/, ...), RUN_DIR/experiment.json holds this grid's entry: task,
 algorithm, seed, variant, the resolved config in the paper's names and the exact run_swarm flags.
@@ -38,7 +38,6 @@ import itertools
 import json
 import os
 import signal
-import subprocess
 import sys
 import time
 from collections.abc import Iterable, Mapping
@@ -49,17 +48,16 @@ from typing import Any, TextIO
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
 
-from agent_node.algorithms import algo as algo_spec  # noqa: E402
-from launch.experiment_config import (CONFIG_DIR, TASKS, ConfigError, config_path, differences,  # noqa: E402
+from agent_node.algorithms import algo as algo_spec
+from launch.experiment_config import (CONFIG_DIR, TASKS, ConfigError, config_path, differences,
                                       load_config, parse_overrides, to_flags)
-from launch.common import write_json  # noqa: E402
-from launch.experiment_plots import variant_label  # noqa: E402
+from launch import spawn
+from launch.common import write_json
+from launch.experiment_plots import variant_label
 
-LAUNCHER = ROOT / "launch" / "run_swarm.py"
-EVALUATOR = ROOT / "launch" / "evaluate.py"
+LAUNCHER = "launch.run_swarm"    # started as python -m ...
+EVALUATOR = "launch.evaluate"
 STOP_GRACE_S = 40.0      # run_swarm needs up to ~10 s + a round timeout to stop its children
 TAIL = 10                # progress: mean return/cost over this many latest episodes
 
@@ -255,7 +253,7 @@ class _Stop(Exception):
 @dataclass
 class Running:
     entry: Entry
-    proc: subprocess.Popen
+    proc: spawn.Popen
     log: TextIO
     started: float
     episodes_before: int
@@ -264,7 +262,7 @@ class Running:
 @dataclass
 class Evaluating:
     entry: Entry
-    proc: subprocess.Popen
+    proc: spawn.Popen
     log: TextIO
 
 
@@ -298,7 +296,7 @@ class GridRunner:
         record["created"] = previous.get("created", _now())
         record["attempts"] = [*previous.get("attempts", []), {"started": _now(), "state": state}]
         write_json(exp, record)
-        cmd = [sys.executable, str(LAUNCHER), *entry.flags(), "--quiet"]
+        cmd = spawn.module_command(LAUNCHER, *entry.flags(), "--quiet")
         if state == "resume":
             cmd += ["--resume", str(d)]
         log = open(d / "run_swarm.log", "a")
@@ -306,19 +304,18 @@ class GridRunner:
         log.flush()
         return Running(entry, self._child(cmd, log), log, time.monotonic(), count_episodes(d / "metrics.csv"))
 
-    def _child(self, cmd: list[str], log: TextIO) -> subprocess.Popen:
+    def _child(self, cmd: list[str], log: TextIO) -> spawn.Popen:
         env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
         # Its own session: Ctrl-C reaches us only, and we stop run_swarm in order (SIGINT: it stops its children
         # and the agents checkpoint). SIGINT back to its default, in case we were started with it ignored (a
         # background job of a script), so that run_swarm turns it into KeyboardInterrupt.
-        return subprocess.Popen(cmd, cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT, env=env,
-                                start_new_session=True, preexec_fn=_default_sigint)
+        return spawn.start(cmd, log=log, env=env, cwd=ROOT, own_session=True)
 
     def _evaluate(self, entry: Entry) -> None:
         """Start the evaluation of a run that just finished (a subprocess), unless it has an up-to-date one."""
         if self.eval_episodes == 0 or evaluation_fresh(entry.run_dir, self.eval_episodes) is not None:
             return
-        cmd = [sys.executable, str(EVALUATOR), str(entry.run_dir), "--episodes", str(self.eval_episodes), "--sampled"]
+        cmd = spawn.module_command(EVALUATOR, str(entry.run_dir), "--episodes", str(self.eval_episodes), "--sampled")
         log = open(entry.run_dir / "evaluate.log", "a")
         log.write(f"=== {_now()} run_experiment: {' '.join(cmd)}\n")
         log.flush()
@@ -467,20 +464,12 @@ class GridRunner:
 
 def _kill(child: Running | Evaluating) -> None:
     """SIGKILL to whatever is left of the child's session; then reap it and close its log."""
-    try:
-        os.killpg(child.proc.pid, signal.SIGKILL)
-    except (ProcessLookupError, PermissionError):
-        pass
-    child.proc.wait()
+    spawn.kill_session(child.proc)
     child.log.close()
 
 
 def _raise_stop(*_):
     raise _Stop()
-
-
-def _default_sigint() -> None:
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def _now() -> str:

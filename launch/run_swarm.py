@@ -1,6 +1,6 @@
 """Launch a DPDAC-ER swarm: the env server, the topology service and N agent processes, over Zenoh.
 
-    python launch/run_swarm.py --agents 3 --task formation --episodes 300 --out runs/demo
+    python -m launch.run_swarm --agents 3 --task formation --episodes 300 --out runs/demo
 
 The launcher never trains. It writes RUN_DIR/config.json (every resolved setting), starts each role as its
 own OS process (logs in RUN_DIR/logs/), shows progress, and when the run ends writes RUN_DIR/curves.png from
@@ -21,29 +21,26 @@ import logging
 import os
 import shutil
 import signal
-import subprocess
 import sys
 import time
 import uuid
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
 
-from agent_node.algorithms import algo  # noqa: E402
-from agent_node.config import LearnerConfig  # noqa: E402
-from agent_node.link import EXIT_UNRECOVERABLE  # noqa: E402
-from env_server.server import EnvConfig, count_rows  # noqa: E402
-from launch.common import free_port, write_json  # noqa: E402,F401 - free_port: the tests take it from here
-from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule  # noqa: E402
-from launch.plots import plot_run, read_metrics  # noqa: E402
-from launch import secure  # noqa: E402
-from launch.tensorboard_log import TensorBoardMirror  # noqa: E402
-from monitor.child import MonitorChild, claim_port, http_port  # noqa: E402
-from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config  # noqa: E402
-from swarm_proto.net import NetConfig  # noqa: E402
-from topology.service import TopologyConfig  # noqa: E402
+from agent_node.algorithms import algo
+from agent_node.config import LearnerConfig
+from agent_node.link import EXIT_UNRECOVERABLE
+from env_server.server import EnvConfig, count_rows
+from launch.common import free_port, write_json  # noqa: F401 - free_port: the tests take it from here
+from launch.faults import Fault, FaultKind, crash_kind, parse_fault, random_schedule
+from launch.plots import plot_run, read_metrics
+from launch import secure, spawn
+from launch.tensorboard_log import TensorBoardMirror
+from monitor.child import MonitorChild, claim_port, http_port
+from swarm_proto.config import RunConfig, add_dataclass_args, build, overrides_from_args, write_config
+from swarm_proto.net import NetConfig
+from topology.service import TopologyConfig
 
 log = logging.getLogger("run_swarm")
 SECTIONS = {"run": RunConfig, "net": NetConfig, "env": EnvConfig, "topology": TopologyConfig,
@@ -219,7 +216,7 @@ class Swarm:
             else:
                 for i in agent_ids:
                     self.commands[f"agent_{i}"] = ["-m", "agent_node", "--agent-id", str(i)]
-        self.procs: dict[str, subprocess.Popen] = {}
+        self.procs: dict[str, spawn.Popen] = {}
         self.down: set[str] = set()     # killed by a fault, waiting for their restart
         for name in self.commands:
             self.start(name)
@@ -228,13 +225,10 @@ class Swarm:
         log_path = self.out / "logs" / f"{name}.log"
         cmd = [sys.executable, *self.commands[name], "--config", str(self.config), *extra]
         if self.watch is not None:
-            self.procs[name] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=self.env,
-                                                cwd=str(ROOT))
+            self.procs[name] = spawn.start(cmd, stdout=spawn.PIPE, env=self.env, cwd=ROOT)
             self.watch.attach(name, self.procs[name].stdout, log_path)
         else:
-            with open(log_path, "a") as logf:
-                self.procs[name] = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=self.env,
-                                                    cwd=str(ROOT))
+            self.procs[name] = spawn.start(cmd, log=log_path, env=self.env, cwd=ROOT)
         self.down.discard(name)
         pids = self.out / "pids.json"
         known = json.loads(pids.read_text()) if pids.exists() else {}
@@ -244,17 +238,7 @@ class Swarm:
         return [(n, p.returncode) for n, p in self.procs.items() if n not in self.down and p.poll() not in (None, 0)]
 
     def stop(self, grace_s: float = STOP_GRACE_S) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGCONT)   # a paused child cannot act on SIGTERM
-                p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + grace_s
-        for p in self.procs.values():
-            try:
-                p.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        spawn.stop_all(self.procs.values(), grace_s)
 
     def tail(self, name: str, lines: int = 8) -> str:
         text = (self.out / "logs" / f"{name}.log").read_text(errors="replace").splitlines()

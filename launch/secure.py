@@ -31,11 +31,11 @@ import logging
 import os
 import re
 import shutil
-import subprocess
 import threading
 from collections import Counter
 from pathlib import Path
 
+from launch import spawn
 from launch.make_certs import common_name, process_names, write_run_certs
 
 log = logging.getLogger("run_swarm")
@@ -189,11 +189,11 @@ def make_certs(security: SecurityConfig, sections: dict) -> None:
 
 
 # --- checks without the network ---------------------------------------------------------------------------------
-def _openssl(*args: str) -> subprocess.CompletedProcess:
+def _openssl(*args: str) -> spawn.CompletedProcess:
     exe = shutil.which("openssl")
     if exe is None:
         raise ValueError("the secure mode needs the openssl command (e.g. apt-get install openssl)")
-    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=30)
+    return spawn.run([exe, *args], timeout=30)
 
 
 def certificate_cn(path: Path) -> str:

@@ -16,7 +16,7 @@ The same tag in different folders (``lambda`` in ``agent_0`` and ``agent_1``) is
 line per agent. Each mirror is rebuilt from the CSVs when it starts (a resumed run rewrites it), so the event
 files never hold an episode twice. Without tensorboard installed the mirror does nothing and says so once.
 
-    python launch/tensorboard_log.py RUN_DIR [RUN_DIR ...]     # (re)write the event files of finished runs
+    python -m launch.tensorboard_log RUN_DIR [RUN_DIR ...]     # (re)write the event files of finished runs
 """
 from __future__ import annotations
 

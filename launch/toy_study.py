@@ -1,6 +1,6 @@
 """Appendix H in one process: the theoretical DPDAC (6)-(8) on the toy game, against its two comparison runs.
 
-    python launch/toy_study.py --agents 10 --threshold 4 --iterations 15000 --seeds 0 1 2 3 4 --out /tmp/toy_study
+    python -m launch.toy_study --agents 10 --threshold 4 --iterations 15000 --seeds 0 1 2 3 4 --out /tmp/toy_study
 
 Variants (all with the same linear model and, except the centralized actor's, the same step sizes,
 ``agent_node.linear``):
@@ -27,21 +27,16 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, fields, replace
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
-
-from agent_node.linear import CentralizedLinearDPDAC, LinearConfig, LinearDPDAC  # noqa: E402
-from swarm_tasks import make_env, optimal_reward  # noqa: E402
-from topology.graph import metropolis_weights, n_links, sample_graph  # noqa: E402
+from launch import spawn
+from agent_node.linear import CentralizedLinearDPDAC, LinearConfig, LinearDPDAC
+from swarm_tasks import make_env, optimal_reward
+from topology.graph import metropolis_weights, n_links, sample_graph
 
 VARIANTS = ("dpdac", "centralized", "unconstrained")
 LABELS = {"dpdac": "DPDAC (decentralized, ours)", "centralized": "centralized DPDAC",
@@ -195,7 +190,7 @@ def main(argv: list[str] | None = None) -> dict:
     runs: dict[str, list[dict]] = {v: [] for v in args.variants}
     results = {}
     if args.workers > 1:
-        with ProcessPoolExecutor(args.workers) as pool:
+        with spawn.process_pool(args.workers) as pool:
             done = list(pool.map(_job, jobs))
     else:
         done = [_job(j) for j in jobs]

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import socket
-import subprocess
-import sys
 from pathlib import Path
+
+from launch import spawn
 
 log = logging.getLogger("run_swarm")
 HTTP_HOST = "127.0.0.1"
@@ -40,8 +39,8 @@ class MonitorChild:
     def __init__(self, out: Path, run_id: str, net, port: int, env: dict, cwd: str):
         """``net``: the run's NetConfig (where to connect, the lease, a Zenoh config file)."""
         self.url = f"http://{HTTP_HOST}:{port}/"
-        cmd = [sys.executable, "-m", "monitor", "--run-id", run_id, "--http-host", HTTP_HOST, "--http-port", str(port),
-               "--faults", str(out / "faults.csv"), "--lease-ms", str(net.lease_ms)]
+        cmd = spawn.module_command("monitor", "--run-id", run_id, "--http-host", HTTP_HOST, "--http-port", str(port),
+               "--faults", str(out / "faults.csv"), "--lease-ms", str(net.lease_ms))
         for endpoint in (net.rendezvous, *net.connect):
             cmd += ["--connect", endpoint]
         for endpoint in net.listen:
@@ -49,8 +48,7 @@ class MonitorChild:
         if net.zenoh_config:
             cmd += ["--zenoh-config", net.zenoh_config]
         self.log_path = out / "logs" / "monitor.log"
-        with open(self.log_path, "a") as logf:
-            self.proc = subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env, cwd=cwd)
+        self.proc = spawn.start(cmd, log=self.log_path, env=env, cwd=cwd)
         self._told = False
 
     def check(self) -> None:
@@ -63,10 +61,4 @@ class MonitorChild:
                     lines[-1] if lines else "")
 
     def stop(self, grace_s: float = 5.0) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        spawn.stop(self.proc, grace_s)
