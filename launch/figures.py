@@ -35,8 +35,10 @@ from pathlib import Path
 
 from launch import experiment_plots as plots
 from launch.experiment_config import ConfigError
-from launch.run_experiment import (Entry, GridRunner, count_episodes, finish_grid, make_entry,
-                                   report_outcomes)
+from launch.experiment.grid import Entry, make_entry
+from launch.experiment.runner import GridRunner
+from launch.experiment.state import count_episodes
+from launch.experiment.summary import finish_grid, report_outcomes
 
 MAIN_TASKS = ("aggregation", "swapping", "formation")
 FIG1_ALGOS = ("dpdac-er", "dpdac", "masac-lag", "dac-er", "masac")

@@ -50,7 +50,7 @@ from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning
                                     variant_label)
 from launch.common import machine
 from launch.experiment_config import TASKS
-from launch.run_experiment import evaluation_outdated
+from launch.experiment.summary import evaluation_outdated
 from launch.plots import read_metrics
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")

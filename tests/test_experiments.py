@@ -15,8 +15,10 @@ from launch import experiment_plots as plots
 from launch import figures
 from launch.experiment_config import (PARAMS, TABLE2_KEYS, TASKS, ConfigError, load_config, load_file,
                                       main as config_main, parse_overrides, to_flags)
-from launch.run_experiment import (Entry, GridRunner, expand_grid, final_checkpoints, latest, make_entry,
-                                   parse_sweeps, run_state, summarize, tail_rows)
+from launch.experiment.grid import Entry, expand_grid, make_entry, parse_sweeps
+from launch.experiment.runner import GridRunner
+from launch.experiment.state import final_checkpoints, latest, run_state, tail_rows
+from launch.experiment.summary import summarize
 
 # The paper's Table 2, column by column (Formation-3D takes Formation's: appendix J.6 gives no own column).
 TABLE2 = {
