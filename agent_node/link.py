@@ -25,7 +25,7 @@ from swarm_proto import keys
 from swarm_proto.messages import (Action, Control, Params, ProtocolError, Ready, Reject, RejectCounter, Step, Verdict,
                                   check_index, check_shape, decode, encode)
 from swarm_proto.net import Deadline
-from swarm_transport import BLOCK, Mailbox
+from swarm_transport import BLOCK, Mailbox, trace
 from swarm_transport.mailbox import SAMPLE
 
 log = logging.getLogger("agent")
@@ -91,7 +91,10 @@ class AgentLink:
                         for j in self.acting_for]
 
     def put_action(self, j: int, episode: int, t: int, action: np.ndarray) -> None:
+        t0 = trace.now() if trace.ON else 0.0
         self._action_pubs[j].put(encode(Action(episode=episode, t=t, action=action), self.rid, j))
+        if trace.ON:
+            trace.add("put_action", episode, t, t0)
 
     def put_ready(self, episode: int, stats: dict, digest: np.ndarray) -> None:
         for j in self.acting_for:
@@ -235,6 +238,8 @@ class AgentLink:
         if agent in slot:
             raise ProtocolError(Reject.DUPLICATE, f"step {msg.episode}/{msg.t} of agent {agent}")
         slot[agent] = msg
+        if trace.ON:
+            trace.add("got_step", msg.episode, msg.t)
 
     def _check_later_step(self, msg: Step) -> None:
         """Steps are kept for this episode and the next one. Of a later episode only its first Step is kept (an

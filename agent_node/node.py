@@ -34,7 +34,7 @@ from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, settings_differences, shared_settings
 from swarm_proto.messages import Ack, Neighbours, ProtocolError, Reject, RejectCounter, check_index, decode
 from swarm_proto.net import Deadline, NetConfig
-from swarm_transport import exit_process, open_session
+from swarm_transport import exit_process, open_session, trace
 from swarm_transport.stats import StatsPublisher
 
 log = logging.getLogger("agent")
@@ -302,7 +302,10 @@ class AgentNode:
         complete = True
         while not step.done:
             t = step.t
+            t0 = trace.now() if trace.ON else 0.0
             for j, action in self.act(step.obs).items():
+                if trace.ON:
+                    trace.add("act", episode, t, t0)
                 link.put_action(j, episode, t, action)
             since = time.monotonic()
             got = link.wait_for(lambda: self._step_outcome(episode, t, since),
@@ -444,6 +447,7 @@ class AgentNode:
 
     def run_forever(self) -> int:
         torch.set_num_threads(1)
+        trace.start(self.name)
         session = open_session(self.net, name=self.name, agent=self.agent if self.agent >= 0 else None)
         log_file = None
         monitor = None

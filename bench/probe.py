@@ -1,217 +1,80 @@
-"""Per-step timestamps of the real env server and agent processes, without touching their code.
+"""The per-step critical path of a real run, from the trace files its env server and agents write when
+started with ``DPDAC_TRACE=<folder>`` (``swarm_transport/trace.py``: explicit hooks in the system's code, off
+unless that variable is set; ``bench.swarm_runs.run(probe=True)`` sets it).
 
-``install(folder)`` (called from ``bench/_probe/sitecustomize.py`` in every child process of a benchmarked
-run) puts an import hook in place that wraps, once their modules are loaded:
-
-* ``swarm_proto.messages.encode/decode``: the (episode, t) of every Step / Action encoded or decoded;
-* ``swarm_proto.session.Inbox.push``: the arrival time of every ``step`` and ``action`` sample, taken in
-  the Zenoh callback thread, i.e. when the message reached the process;
-* ``swarm_proto.session.open_session``: the session, so that ``put`` of steps, actions and rewards is timed;
-* ``AgentNode.act`` (actor inference), ``EnvServer.gather`` and the env's ``step``.
-
-With ``DPDAC_BENCH_LEVERS`` (comma list) it also applies, in the same way, the fixes the benchmark measures
-before anyone makes them in the system's code (two earlier levers, direct Zenoh callbacks and a numpy
-actor for acting, were measured here and are now part of the system):
-
-* ``local_topology``: ``AgentNode.neighbours`` computes G_k and the Metropolis weights locally from the pure
-  ``topology.graph`` functions (what a prefetch of the topology answer during the episode would achieve).
-
-Times are ``time.monotonic()`` (CLOCK_MONOTONIC, the same clock in every process of the machine), so the
-stamps of different processes can be subtracted. Each instrumented process writes
-``<folder>/<role>_<pid>.json`` at exit. The wrappers add a few microseconds per message.
+Each step cycle (obs t published -> obs t+1 published) is split along the agent whose action the env server
+accepted last: the obs on its way to that agent (publication end -> the agent's main thread accepted it), the
+agent before acting, its actor, its encode + put of the action, the action on its way back (-> the env
+server's main thread accepted it), the rest of the env server's gather, what it does before env.step, env.step,
+and the publication of the next step. Times are CLOCK_MONOTONIC, shared by every process of the machine.
 """
 from __future__ import annotations
 
-import atexit
-import importlib.abc
-import importlib.machinery
 import json
-import os
-import sys
-import time
+from pathlib import Path
 
-now = time.monotonic
-REC: dict[str, list] = {k: [] for k in ("arr_step", "arr_action", "dec_step", "dec_action", "enc_step",
-                                        "enc_action", "put_step", "put_action", "put_reward", "act", "gather",
-                                        "envstep")}
-STATE = {"role": None, "folder": None, "levers": set(), "config": None}
+import numpy as np
 
+from launch.common import med
 
-def _patch_messages(mod) -> None:
-    enc, dec = mod.encode, mod.decode
-
-    def encode(msg, run_id, src):
-        name = type(msg).__name__
-        if name == "Step":
-            REC["enc_step"].append((msg.episode, msg.t, now()))
-        elif name == "Action":
-            REC["enc_action"].append((msg.episode, msg.t, now()))
-        return enc(msg, run_id, src)
-
-    def decode(payload, cls, run_id, sender):
-        out = dec(payload, cls, run_id, sender)
-        name = cls.__name__
-        if name == "Step":
-            REC["dec_step"].append((out.episode, out.t, now()))
-        elif name == "Action":
-            REC["dec_action"].append((out.episode, out.t, sender, now()))
-        return out
-    mod.encode, mod.decode = encode, decode
+PARTS = ("obs_to_agent", "agent_before_act", "act", "encode_put_action", "action_to_env", "env_gather_rest",
+         "env_pre_step", "env_step", "publish")
+LABELS = ("obs to agent", "agent before act", "act", "encode+put", "action to env", "env gather rest",
+          "env before step", "env.step", "publish")
 
 
-class _Session:
-    """A Zenoh session whose ``put`` of steps, actions and rewards is timed; everything else passes through."""
-
-    def __init__(self, session):
-        self._s = session
-
-    def put(self, key, payload, **kw):
-        t0 = now()
-        out = self._s.put(key, payload, **kw)
-        t1 = now()
-        k = str(key)
-        if k.endswith("/env/step"):
-            REC["put_step"].append((t0, t1, len(payload)))
-        elif k.endswith("/action"):
-            REC["put_action"].append((t0, t1, len(payload)))
-        elif k.endswith("/reward"):
-            REC["put_reward"].append((t0, t1, len(payload)))
-        return out
-
-    def __getattr__(self, name):
-        return getattr(self._s, name)
+def read_traces(folder: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(folder.glob("*.json"))] if folder.exists() else []
 
 
-def _patch_session(mod) -> None:
-    orig_open = mod.open_session
-
-    def open_session(*args, **kw):
-        return _Session(orig_open(*args, **kw))
-    mod.open_session = open_session
-    orig_push = mod.Inbox.push
-
-    def push(self, tag):
-        cb = orig_push(self, tag)
-        lst = REC.get(f"arr_{tag}")
-        if lst is None:
-            return cb
-
-        def timed(item, cb=cb, lst=lst):
-            lst.append(now())
-            cb(item)
-        return timed
-    mod.Inbox.push = push
-
-
-def _patch_node(mod) -> None:
-    cls = mod.AgentNode
-    act, run_forever = cls.act, cls.run_forever
-
-    def timed_act(self, obs):
-        t0 = now()
-        out = act(self, obs)
-        REC["act"].append((t0, now()))
-        return out
-
-    def timed_run(self):
-        STATE["role"] = "central" if self.agent < 0 else f"agent_{self.agent}"
-        return run_forever(self)
-    cls.act, cls.run_forever = timed_act, timed_run
-    if "local_topology" in STATE["levers"]:
-        _lever_local_topology(mod)
-
-
-def _lever_local_topology(mod) -> None:
-    from swarm_proto.config import RunConfig, read_section
-    from swarm_proto.messages import Neighbours
-    from topology.graph import metropolis_weights, neighbours_of, sample_graph
-    from topology.service import TopologyConfig
-
-    def neighbours(self, round_k):
-        cfg = STATE.get("topology_cfg")
-        if cfg is None:
-            path = STATE["config"] or sys.argv[sys.argv.index("--config") + 1]
-            cfg = STATE["topology_cfg"] = (read_section(path, "run", RunConfig), read_section(path, "topology",
-                                                                                             TopologyConfig))
-        run, topo = cfg
-        adj = sample_graph(run.n_agents, round_k, run.seed, topo.graph, topo.density, topo.link_failure_rate)
-        nbrs, weights, self_w = neighbours_of(adj, metropolis_weights(adj), self.agent)
-        return Neighbours(round=round_k, agent=self.agent, neighbours=nbrs, weights=weights, self_weight=self_w)
-    mod.AgentNode.neighbours = neighbours
+def step_split(folder: Path, n: int) -> dict:
+    """The mean of each part over the step cycles every agent took part in (episode 0, the warm-up, left out);
+    ``available`` False when the trace files are missing or hold no complete cycle."""
+    files = read_traces(folder)
+    env = next((f for f in files if f["role"] == "env_server"), None)
+    agents = {int(f["role"].split("_")[1]): f for f in files if f["role"].startswith("agent_")}
+    if env is None or len(agents) < n:
+        return {"available": False, "files": len(files)}
+    P = {(e, t): (p0, p1) for e, t, _, p0, p1 in env["put_step"]}
+    G = {(e, t): (g0, g1) for e, t, g0, g1 in env["gather"]}
+    E = {(e, t): (s0, s1) for e, t, s0, s1 in env["envstep"]}
+    A = {(e, t, i): at for e, t, i, at in env["got_action"]}
+    S = {(i, e, t): at for i, f in agents.items() for e, t, at in f["got_step"]}
+    ACT = {(i, e, t): (a0, a1) for i, f in agents.items() for e, t, a0, a1 in f["act"]}
+    PUT = {(i, e, t): (q0, q1) for i, f in agents.items() for e, t, q0, q1 in f["put_action"]}
+    parts: dict[str, list[float]] = {k: [] for k in PARTS}
+    cycles, spread = [], []
+    for (e, t), (g0, g1) in G.items():
+        if e < 1 or (e, t) not in P or (e, t + 1) not in P or (e, t) not in E:
+            continue
+        if not all((i, e, t) in S and (i, e, t) in ACT and (i, e, t) in PUT and (e, t, i) in A for i in range(n)):
+            continue
+        p1, q = P[(e, t)][1], P[(e, t + 1)][1]
+        last = max(range(n), key=lambda i: A[(e, t, i)])
+        (a0, a1), (_, u1), s = ACT[(last, e, t)], PUT[(last, e, t)], S[(last, e, t)]
+        e0, e1 = E[(e, t)]
+        vals = (s - p1, a0 - s, a1 - a0, u1 - a1, A[(e, t, last)] - u1, g1 - A[(e, t, last)], e0 - g1, e1 - e0,
+                q - e1)
+        for k, v in zip(PARTS, vals):
+            parts[k].append(v)
+        cycles.append(q - p1)
+        arrivals = [S[(i, e, t)] - p1 for i in range(n)]
+        spread.append(max(arrivals) - min(arrivals))
+    if not cycles:
+        return {"available": False, "files": len(files)}
+    return {"available": True, "steps": len(cycles), "cycle_s_mean": float(np.mean(cycles)),
+            "cycle_s_median": med(cycles), "critical_path_mean_s": {k: float(np.mean(v)) for k, v in parts.items()},
+            "obs_spread_s": float(np.mean(spread)),
+            "env_put_step_s": med([p1 - p0 for _, _, _, p0, p1 in env["put_step"]]),
+            "step_payload_bytes": med([b for _, _, b, _, _ in env["put_step"]])}
 
 
-def _patch_server(mod) -> None:
-    cls = mod.EnvServer
-    init, gather, serve = cls.__init__, cls.gather, cls.serve
-
-    def timed_init(self, *args, **kw):
-        init(self, *args, **kw)
-        step = self.env.step
-
-        def timed_step(actions):
-            t0 = now()
-            out = step(actions)
-            REC["envstep"].append((t0, now()))
-            return out
-        self.env.step = timed_step
-
-    def timed_gather(self, episode, t):
-        t0 = now()
-        out = gather(self, episode, t)
-        REC["gather"].append((episode, t, t0, now()))
-        return out
-
-    def timed_serve(self):
-        STATE["role"] = "env_server"
-        return serve(self)
-    cls.__init__, cls.gather, cls.serve = timed_init, timed_gather, timed_serve
-
-
-HOOKS = {"swarm_proto.messages": _patch_messages, "swarm_proto.session": _patch_session,
-         "agent_node.node": _patch_node, "env_server.server": _patch_server}
-
-
-class _Finder(importlib.abc.MetaPathFinder):
-    def find_spec(self, name, path, target=None):
-        hook = HOOKS.get(name)
-        if hook is None:
-            return None
-        spec = importlib.machinery.PathFinder.find_spec(name, path)
-        if spec is None or spec.loader is None:
-            return spec
-        exec_module = spec.loader.exec_module
-
-        def exec_and_patch(module, exec_module=exec_module, hook=hook):
-            exec_module(module)
-            hook(module)
-        spec.loader.exec_module = exec_and_patch
-        return spec
-
-
-def _dump() -> None:
-    if STATE["role"] is None or STATE["folder"] is None:
-        return
-    path = os.path.join(STATE["folder"], f"{STATE['role']}_{os.getpid()}.json")
-    try:
-        with open(path + ".tmp", "w") as fh:
-            json.dump({"role": STATE["role"], "pid": os.getpid(), **REC}, fh)
-        os.replace(path + ".tmp", path)
-    except OSError:
-        pass
-
-
-def install(folder: str | None, levers: str | None = None, config: str | None = None) -> None:
-    """Record per-step stamps into ``folder`` (None: record nothing) and apply ``levers`` (comma list)."""
-    if any(isinstance(f, _Finder) for f in sys.meta_path):
-        return
-    lever_set = set(filter(None, (levers if levers is not None else os.environ.get("DPDAC_BENCH_LEVERS", "")).split(",")))
-    unknown = lever_set - {"local_topology"}
-    if unknown:
-        raise ValueError(f"unknown levers {sorted(unknown)}")
-    STATE.update(folder=folder, levers=lever_set, config=config)
-    if folder:
-        os.makedirs(folder, exist_ok=True)
-        atexit.register(_dump)
-    if any(m in sys.modules for m in HOOKS):
-        raise RuntimeError(f"install before importing {sorted(m for m in HOOKS if m in sys.modules)}")
-    sys.meta_path.insert(0, _Finder())
+def split_rows(figures: dict, ms) -> list[list[str]]:
+    """The table of critical paths, one row per N that has one, the times written by ``ms``."""
+    rows = [["N", "cycle", *LABELS, "obs spread"]]
+    for key, f in figures.items():
+        sp = f["step"].get("split") or {}
+        if sp.get("available"):
+            cp = sp["critical_path_mean_s"]
+            rows.append([key, ms(sp["cycle_s_mean"]), *(ms(cp[k]) for k in PARTS), ms(sp["obs_spread_s"])])
+    return rows

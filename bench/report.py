@@ -8,7 +8,8 @@ import json
 import sys
 from pathlib import Path
 
-from bench.run import _g, _ms, _x, extrapolate, figures, lever_figures, table_rows, targets
+from bench.figures import extrapolate, figures, get, lever_figures, ms, table_rows, targets, times
+from bench.probe import split_rows
 
 
 def md_table(rows: list[list[str]]) -> str:
@@ -33,15 +34,7 @@ def render(r: dict) -> str:
              f"{r['meta']['load_at_start']}, at end {r['meta'].get('load_at_end')}"
              + (f", waited {r['meta']['quiet_wait']['waited_s']:.0f} s for load <= 1.5" if r["meta"].get("quiet_wait")
                 else "") + ".", "", md_table(r["table"]), ""]
-    rows = [["N", "cycle", "fan-out", "agent wake+decode", "act", "encode+put", "in flight", "env wake+decode",
-             "env.step", "publish", "fan-out spread"]]
-    keys = ("fanout", "agent_wake_decode", "act", "encode_put_action", "action_in_flight", "env_wake_decode",
-            "env_step", "publish")
-    for n, f in r["figures"].items():
-        sp = f["step"].get("split") or {}
-        if sp.get("available"):
-            cp = sp["critical_path_mean_s"]
-            rows.append([n, _ms(sp["cycle_s_mean"]), *(_ms(cp[k]) for k in keys), _ms(sp["fanout_spread_s"])])
+    rows = split_rows(r["figures"], ms)
     parts += ["Per-step critical path, mean ms (obs t published -> obs t+1 published, along the agent whose action "
               "came last):", "", md_table(rows), ""]
     rows = [["N", "iteration", "1 process", "floor", "Zenoh round", "TCP", "gloo", "links", "MB / round",
@@ -49,10 +42,10 @@ def render(r: dict) -> str:
     for n, f in r["figures"].items():
         it, rd = f["iteration"], f["round"]
         sw = (r["per_n"].get(n) or {}).get("swarm") or {}
-        cpu_ep = (f"{_ms(_g(sw, 'cpu_learning_off', 'cpu_per_episode_s_agent_mean'))} / "
-                  f"{_ms(_g(sw, 'cpu_learning_off', 'cpu_per_episode_s_env'))}")
-        rows.append([n, _ms(it["distributed_s"]), _ms(it["single_process_s"]), _ms(it["floor_s"]), _ms(rd["zenoh_s"]),
-                     _ms(rd["tcp_s"]), _ms(rd["gloo_s"]), f"{rd['links_per_round']:.0f}",
+        cpu_ep = (f"{ms(get(sw, 'cpu_learning_off', 'cpu_per_episode_s_agent_mean'))} / "
+                  f"{ms(get(sw, 'cpu_learning_off', 'cpu_per_episode_s_env'))}")
+        rows.append([n, ms(it["distributed_s"]), ms(it["single_process_s"]), ms(it["floor_s"]), ms(rd["zenoh_s"]),
+                     ms(rd["tcp_s"]), ms(rd["gloo_s"]), f"{rd['links_per_round']:.0f}",
                      f"{rd['bytes_per_round'] / 1e6:.2f}", cpu_ep, f"{f['scaling']['startup_s']:.0f}"])
     parts += ["Scaling at density 0.4 (ms unless said):", "", md_table(rows), ""]
     rows = [["section", "s", "load before", "load after", "other processes' CPU during it, cores",
@@ -70,33 +63,33 @@ def render(r: dict) -> str:
     for n, f in r["figures"].items():
         ph = f["round"].get("phases_s") or {}
         if ph:
-            rows.append([n, *(_ms(ph.get(k, float("nan"))) for k in ("topology", "serve_encode", "fetch_params",
+            rows.append([n, *(ms(ph.get(k, float("nan"))) for k in ("topology", "serve_encode", "fetch_params",
                                                                        "verdicts", "mix", "load", "check_decode"))])
     parts += ["Zenoh round phases, median ms per agent:", "", md_table(rows), ""]
     rows = [["target", "N", "value", "limit", "verdict", "value / limit"]]
     for t in r["targets"]:
         v = "-" if t["value"] != t["value"] else f"{t['value']:.2f}"
-        rows.append([t["what"], t["n"], v, t["limit"], t["verdict"], _x(t["over_by"])])
+        rows.append([t["what"], t["n"], v, t["limit"], t["verdict"], times(t["over_by"])])
     parts += ["Targets:", "", md_table(rows), ""]
     for n, lv in (r.get("lever_figures") or {}).items():
         rows = [["levers", "step ms (paired baseline)", "vs baseline", "iteration ms (paired baseline)", "vs baseline",
                  "vs 1 process", "vs floor", "in-run round ms (baseline)", "machine CPU ms per step (baseline)",
                  "idle RSS max MB (baseline)"]]
         for name, v in lv["runs"].items():
-            rows.append([name, f"{_ms(v['step_s'])} ({_ms(v['baseline_step_s'])})", _x(v["step_vs_baseline"]),
-                         f"{_ms(v['iteration_s'])} ({_ms(v['baseline_iteration_s'])})",
-                         _x(v["iteration_vs_baseline"]), _x(v["iteration_vs_single_process"]),
-                         _x(v["iteration_vs_floor"]), f"{_ms(v['in_run_round_s'])} ({_ms(v['baseline_in_run_round_s'])})",
-                         f"{_ms(v['cpu_per_step_s_learning_off'])} ({_ms(v['baseline_cpu_per_step_s_learning_off'])})",
+            rows.append([name, f"{ms(v['step_s'])} ({ms(v['baseline_step_s'])})", times(v["step_vs_baseline"]),
+                         f"{ms(v['iteration_s'])} ({ms(v['baseline_iteration_s'])})",
+                         times(v["iteration_vs_baseline"]), times(v["iteration_vs_single_process"]),
+                         times(v["iteration_vs_floor"]), f"{ms(v['in_run_round_s'])} ({ms(v['baseline_in_run_round_s'])})",
+                         f"{ms(v['cpu_per_step_s_learning_off'])} ({ms(v['baseline_cpu_per_step_s_learning_off'])})",
                          f"{v['idle_rss_mb_max']:.0f} ({v['baseline_idle_rss_mb_max']:.0f})"])
         for name, v in lv["rounds"].items():
-            rows.append([f"round harness: {name}", "", "", "", "", "", "", f"{_ms(v['round_s'])} ({_x(v['vs_baseline'])}; "
-                         f"{_x(v['vs_tcp'])} TCP, {_x(v['vs_gloo'])} gloo)", ""])
+            rows.append([f"round harness: {name}", "", "", "", "", "", "", f"{ms(v['round_s'])} ({times(v['vs_baseline'])}; "
+                         f"{times(v['vs_tcp'])} TCP, {times(v['vs_gloo'])} gloo)", ""])
         rep = lv.get("baseline_repeats") or {}
         parts += [f"Levers at N={n}:", "", md_table(rows), "",
                   f"Baseline repeats at N={n} ({rep.get('runs', 0)} runs): step "
-                  + ", ".join(_ms(x) for x in rep.get("step_s", [])) + " ms; iteration "
-                  + ", ".join(_ms(x) for x in rep.get("iteration_s", [])) + " ms.", ""]
+                  + ", ".join(ms(x) for x in rep.get("step_s", [])) + " ms; iteration "
+                  + ", ".join(ms(x) for x in rep.get("iteration_s", [])) + " ms.", ""]
     for kind, prof in (r.get("profile") or {}).items():
         if prof and prof.get("profile"):
             parts.append(f"py-spy, N={prof['n']}, {kind} (% of on-CPU samples):")
@@ -110,10 +103,10 @@ def render(r: dict) -> str:
     ex = r.get("extrapolation") or {}
     if ex.get("available"):
         parts.append(f"20,000 episodes at N=10: {ex['distributed_hours']:.2f} h distributed "
-                     f"({_ms(ex['iteration_s'])} ms per iteration, + {ex['checkpoints_s_total']:.0f} s of checkpoints, "
+                     f"({ms(ex['iteration_s'])} ms per iteration, + {ex['checkpoints_s_total']:.0f} s of checkpoints, "
                      f"+ {ex['startup_s']:.0f} s start-up), {ex['single_process_hours']:.2f} h in one process, "
                      f"{ex['floor_hours']:.2f} h at the compute floor. The 1.5 h target needs "
-                     f"{_ms(ex['iteration_needed_for_target_s'])} ms per iteration.")
+                     f"{ms(ex['iteration_needed_for_target_s'])} ms per iteration.")
     if r.get("skipped"):
         parts += ["", "Skipped: " + "; ".join(r["skipped"]) + "."]
     if r.get("errors"):

@@ -284,10 +284,6 @@ def worker_hub(spec: dict, wd: Path) -> None:
 
 
 def worker_zenoh(spec: dict, rank: int, wd: Path) -> None:
-    probe_levers = ",".join(x for x in spec.get("levers", "").split(",") if x and x not in ("shm_on", "shm_off"))
-    if probe_levers:
-        from bench import probe
-        probe.install(None, probe_levers, config=str(wd / "config.json"))
     from agent_node.link import AgentLink
     from agent_node.node import AgentNode
     from launch.common import one_thread

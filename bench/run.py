@@ -9,8 +9,8 @@ same run, as ratios.
 Writes ``--out`` (default ``bench/results/bench.json``) and prints the table. Sections, per N:
 
 1. step loop: env steps/s of a real ``launch/run_swarm.py`` run before training starts (play_s in
-   metrics.csv) vs one process stepping the same env with the same actors; per-step critical-path split
-   from ``bench.probe`` timestamps;
+   metrics.csv) vs one process stepping the same env with the same actors; with ``--trace``, the per-step
+   critical path from the system's own trace hooks (``bench.probe``);
 2. consensus round: ``AgentNode.consensus_round`` among N real nodes vs the same bytes over raw TCP and the
    same tensors over gloo, on the same graphs (``bench.rounds``);
 3. training iteration: the run's episode_s vs the N learners one after another in one process vs the
@@ -29,23 +29,11 @@ from pathlib import Path
 
 from bench import common
 from bench.common import loadavg, ratio
+from bench.figures import extrapolate, figures, get, lever_figures, print_report, table_rows, targets
 from launch import common as launch_common
 from launch.common import cores, machine
 
-TARGETS = {   # issue 16
-    "iteration_vs_single_process": 1.0,      # N = 3 and 10 (moonshot 0.7 at N = 10: the swarm has two cores)
-    "iteration_vs_floor_n10": 1.8,
-    "cpu_per_agent_step_us": 200.0,          # learning off, from /proc, per agent per step
-    "step_loop_ms_n10": 2.0,
-    "round_vs_tcp": 2.0,                     # the default transport on one host
-    "round_vs_gloo": 2.5,
-    "round_tcp_only_vs_tcp": 3.0,            # shared memory off: the multi-host case
-    "gnn_vs_mlp_step_n10": 1.5,
-    "replay_vs_lower_bound": 1.1,
-    "idle_agent_rss_mb": 400.0,
-    "hours_20k_episodes_n10": 1.0,
-}
-PAPER_EPISODES = 20_000
+LEVERS = ("shm_off",)   # switches of the system the lever runs try: --shared-memory false
 
 
 class Bench:
@@ -124,7 +112,7 @@ class Bench:
         train_eps = a.train_episodes or (8 if quick else (30 if n <= 10 else 15))
         res["swarm"] = self.section(f"N={n} distributed run ({first_train} + {train_eps} episodes)", swarm_runs.run,
                                     n, task=a.task, episodes=first_train + train_eps, first_train=first_train,
-                                    out=self.work / f"swarm_n{n}", seed=a.seed, log=self.log,
+                                    out=self.work / f"swarm_n{n}", seed=a.seed, log=self.log, probe=a.trace,
                                     extra=["--density", str(a.density)])
         # the reference again, right after the swarm: these machines drift by up to 2x within an hour, so the
         # iteration ratio is taken against the mean of the reference before and after the run it is compared with
@@ -132,15 +120,15 @@ class Bench:
             f"N={n} in-process iteration again, after the distributed run (drift bracket)",
             inprocess.training_iteration, n, task=a.task, hidden=a.hidden, seed=a.seed,
             iterations=a.iterations or (6 if quick else (10 if n <= 10 else 4)))
-        before, after = (_g(res, k, "iteration_s", "median") for k in ("inprocess", "inprocess_after"))
+        before, after = (get(res, k, "iteration_s", "median") for k in ("inprocess", "inprocess_after"))
         if before == before and after == after:   # (not NaN)
             self.log(f"N={n} reference iteration {before * 1e3:.1f} ms before the run, {after * 1e3:.1f} ms after "
                      f"({after / before:.2f}x)")
         return res
 
     def measure_levers(self) -> dict:
-        """The fixes the profile points at, applied to the unchanged system through ``bench.probe`` (import-time
-        wrappers), measured against the baseline run of the same N in this benchmark."""
+        """Settings the profile points at (LEVERS: switches of the system itself, never code it does not contain),
+        each run measured against a baseline run of the same N right before it."""
         from bench import rounds, swarm_runs
         from launch import inprocess
         a = self.args
@@ -163,8 +151,7 @@ class Bench:
                     f"N={n} distributed run with levers {levers}", swarm_runs.run, n, task=a.task,
                     episodes=first_train + a.lever_train_episodes, first_train=first_train,
                     out=self.work / f"swarm_n{n}_{levers.replace(',', '_')}",
-                    seed=a.seed, levers=",".join(x for x in names if x != "shm_off"), log=self.log,
-                    extra=["--density", str(a.density), *flags])
+                    seed=a.seed, log=self.log, extra=["--density", str(a.density), *flags])
             vec = self.work / f"vectors_n{n}.npz"
             sizes = (self.result["per_n"].get(str(n)) or {}).get("payload")
             if sizes and vec.exists():
@@ -298,357 +285,19 @@ class Bench:
                                          out=self.work / f"secure_n{n}_{mode}", seed=a.seed, log=self.log,
                                          extra=["--density", str(a.density), *flags])
             res["secure_over_plain"] = {
-                "play_step_s_learning_off": ratio(_g(res, "secure", "play_step_s_learning_off"),
-                                                  _g(res, "plain", "play_step_s_learning_off")),
-                "play_step_s_training": ratio(_g(res, "secure", "play_step_s_training"),
-                                              _g(res, "plain", "play_step_s_training")),
-                "agent_round_s": ratio(_g(res, "secure", "agent_round_s", "median"),
-                                       _g(res, "plain", "agent_round_s", "median")),
-                "iteration_s": ratio(_g(res, "secure", "iteration_s", "median"),
-                                     _g(res, "plain", "iteration_s", "median")),
+                "play_step_s_learning_off": ratio(get(res, "secure", "play_step_s_learning_off"),
+                                                  get(res, "plain", "play_step_s_learning_off")),
+                "play_step_s_training": ratio(get(res, "secure", "play_step_s_training"),
+                                              get(res, "plain", "play_step_s_training")),
+                "agent_round_s": ratio(get(res, "secure", "agent_round_s", "median"),
+                                       get(res, "plain", "agent_round_s", "median")),
+                "iteration_s": ratio(get(res, "secure", "iteration_s", "median"),
+                                     get(res, "plain", "iteration_s", "median")),
             }
             self.log(f"N={n} secure/plain: " + ", ".join(f"{k} {v:.2f}x" for k, v in res["secure_over_plain"].items()))
             r["secure"][str(n)] = res
             self.save()
         return r
-
-
-# --- figures -----------------------------------------------------------------------------------------------
-def _g(d, *path, default=float("nan")):
-    for p in path:
-        if not isinstance(d, dict) or p not in d or d[p] is None:
-            return default
-        d = d[p]
-    return d
-
-
-def figures(r: dict) -> dict:
-    """Every figure per N, next to its reference, as ratios."""
-    out = {}
-    ncores = r["config"]["cores"]
-    act1 = _g(r, "micro", "actor_inference", "torch_warm_s")
-    for key, d in r["per_n"].items():
-        n = int(key)
-        ip, sw = d.get("inprocess") or {}, d.get("swarm") or {}
-        rd = d.get("rounds") or {}
-        f: dict = {}
-        # 1. step loop
-        dist_step = _g(sw, "play_step_s_learning_off")
-        in_step = _g(ip, "step_loop", "step_s")
-        env_step = _g(ip, "step_loop", "env_per_step_s")
-        cpu_off = sw.get("cpu_learning_off") or {}
-        f["step"] = {"distributed_step_s": dist_step, "distributed_steps_per_s": ratio(1, dist_step),
-                     # CPU per agent per step while learning is off, from /proc: everything an agent process did
-                     # over those episodes (its round and ready report included), and the play phase alone
-                     "cpu_per_agent_step_s": ratio(_g(cpu_off, "cpu_per_episode_s_agent_mean"),
-                                                   _g(sw, "steps_per_episode")),
-                     "cpu_per_env_step_s": ratio(_g(cpu_off, "cpu_per_episode_s_env"), _g(sw, "steps_per_episode")),
-                     "cpu_play_per_agent_step_s": _g(sw, "agent_cpu_play_per_step_s_learning_off"),
-                     "inprocess_step_s": in_step, "inprocess_steps_per_s": ratio(1, in_step),
-                     "ratio_vs_inprocess": ratio(dist_step, in_step),
-                     "env_step_s": env_step, "one_act_s": act1, "ratio_vs_env_step_plus_one_act":
-                     ratio(dist_step, env_step + act1),
-                     "split": sw.get("step_split")}
-        # 2. round
-        z, t, g, tm = (_g(rd, m, "round_wall_s", "median") for m in ("zenoh", "tcp", "gloo", "tcp_mix"))
-        zt = _g(rd, "zenoh_tcp", "round_wall_s", "median")
-        f["round"] = {"zenoh_s": z, "tcp_s": t, "gloo_s": g, "ratio_vs_tcp": ratio(z, t), "ratio_vs_gloo": ratio(z, g),
-                      "zenoh_tcp_only_s": zt, "tcp_only_ratio_vs_tcp": ratio(zt, t),
-                      "tcp_only_ratio_vs_gloo": ratio(zt, g), "shm_vs_tcp_only": ratio(z, zt),
-                      "tcp_mix_s": tm, "ratio_vs_tcp_mix": ratio(z, tm),
-                      "gloo_vs_tcp": ratio(g, t), "phases_s": _g(rd, "zenoh", "phases_median_s", default={}),
-                      "in_run_round_s_training": _g(sw, "agent_round_s", "median"),
-                      "in_run_round_s_learning_off": _g(sw, "agent_round_s_learning_off", "median"),
-                      "payload_bytes": _g(rd, "zenoh", "payload_bytes"),
-                      "bytes_per_round": _g(rd, "zenoh", "bytes_per_round"),
-                      "links_per_round": _g(rd, "zenoh", "links_per_round"),
-                      "raw_bytes_per_round": 2 * _g(rd, "zenoh", "links_per_round") * 4 * _g(d, "payload", "floats_total"),
-                      "cpu_per_agent_round_s": _g(d, "round_compute", "round_cpu_s")}
-        # 3. iteration
-        dist_it = _g(sw, "iteration_s", "median")
-        in_before = _g(ip, "iteration_s", "median")
-        in_after = _g(d.get("inprocess_after") or {}, "iteration_s", "median")
-        in_it = (in_before + in_after) / 2 if in_after == in_after else in_before   # the drift bracket's mean
-        grads = _g(ip, "gradient_steps_sum_s")
-        floor_parts = {"gradient_steps_over_cores_s": grads / ncores,
-                       "serial_env_steps_s": env_step * r["config"]["episode_length"],
-                       "round_at_tcp_speed_s": t}
-        floor = sum(floor_parts.values())
-        f["iteration"] = {"distributed_s": dist_it, "single_process_s": in_it, "single_process_before_s": in_before,
-                          "single_process_after_s": in_after, "reference_drift": ratio(in_after, in_before),
-                          "floor_s": floor,
-                          "floor_parts_s": floor_parts, "ratio_vs_single_process": ratio(dist_it, in_it),
-                          "ratio_vs_floor": ratio(dist_it, floor), "single_process_vs_floor": ratio(in_it, floor),
-                          "gradient_steps_sum_s": grads, "distributed_parts_s": {
-                              "play": _g(sw, "play_s_training", "median"),
-                              "train (agent median)": _g(sw, "agent_train_s", "median"),
-                              "round (agent median)": _g(sw, "agent_round_s", "median")},
-                          "single_process_parts_s": {k: _g(ip, f"{k}_s", "median") for k in ("play", "train", "consensus")},
-                          "cpu": sw.get("cpu")}
-        # 4. memory
-        mem = sw.get("memory") or {}
-        rb = d.get("replay") or {}
-        bare = d.get("bare_rss") or {}
-        f["memory"] = {"idle_rss_mb_median": _g(mem, "idle_rss_mb", "median"),
-                       "idle_rss_mb_max": _g(mem, "idle_rss_mb", "max"),
-                       "training_rss_mb_median": _g(mem, "training_rss_mb", "median"),
-                       "peak_rss_mb_max": _g(mem, "peak_rss_mb", "max"),
-                       "idle_pss_mb_median": _g(mem, "idle_pss_mb", "median"),
-                       "bare_agent_rss_mb": _g(bare, "learner", "agent_state_mb"),
-                       "bare_agent_without_torch_optim_rss_mb": _g(bare, "no_torch_optim", "agent_state_mb"),
-                       "torch_import_rss_mb": _g(bare, "learner", "torch_imported_mb"),
-                       "ratio_idle_vs_bare": ratio(_g(mem, "idle_rss_mb", "median"),
-                                                   _g(bare, "learner", "agent_state_mb")),
-                       "replay_nbytes": _g(rb, "nbytes"), "replay_lower_bound": _g(rb, "lower_bound_bytes"),
-                       "replay_ratio": _g(rb, "ratio_to_lower_bound"),
-                       "replay_obs_twice_ratio": _g(rb, "ratio_obs_twice_to_lower_bound"),
-                       "rss_at_full_buffer_mb": _g(mem, "training_rss_mb", "median") + _g(rb, "nbytes") / 2**20,
-                       "env_server_rss_mb": _g(mem, "env_server_rss_mb"), "total_rss_mb": _g(mem, "total_rss_mb"),
-                       "total_pss_mb": _g(mem, "total_pss_mb")}
-        f["scaling"] = {"n": n, "distributed_iteration_s": dist_it, "single_process_iteration_s": in_it,
-                        "zenoh_round_s": z, "bytes_per_round": f["round"]["bytes_per_round"],
-                        "links_per_round": f["round"]["links_per_round"], "startup_s": _g(sw, "startup_s")}
-        out[key] = f
-    return out
-
-
-def lever_figures(r: dict) -> dict:
-    """Each lever run against the baseline of the same N: step, iteration, in-run round, harness round."""
-    out = {}
-    for key, lv in (r.get("levers") or {}).items():
-        base = r["per_n"].get(key) or {}
-        bsw = base.get("swarm") or {}
-        fig = r["figures"].get(key) or {}
-        rows = {}
-        for levers, sw in (lv.get("runs") or {}).items():
-            if not sw:
-                continue
-            bsw = (lv.get("baselines") or {}).get(levers) or bsw
-            step = _g(sw, "play_step_s_learning_off")
-            it = _g(sw, "iteration_s", "median")
-            rows[levers] = {
-                "baseline_step_s": _g(bsw, "play_step_s_learning_off"),
-                "baseline_iteration_s": _g(bsw, "iteration_s", "median"),
-                "baseline_in_run_round_s": _g(bsw, "agent_round_s", "median"),
-                "baseline_idle_rss_mb_max": _g(bsw, "memory", "idle_rss_mb", "max"),
-                "baseline_cpu_per_step_s_learning_off": ratio(_g(bsw, "cpu_learning_off", "cpu_per_episode_s_total"),
-                                                              _g(bsw, "steps_per_episode")),
-                "step_s": step, "step_vs_baseline": ratio(step, _g(bsw, "play_step_s_learning_off")),
-                "step_vs_env_step_plus_one_act": ratio(step, _g(fig, "step", "env_step_s") + _g(fig, "step", "one_act_s")),
-                "iteration_s": it, "iteration_vs_baseline": ratio(it, _g(bsw, "iteration_s", "median")),
-                "iteration_vs_single_process": ratio(it, _g(fig, "iteration", "single_process_s")),
-                "iteration_vs_floor": ratio(it, _g(fig, "iteration", "floor_s")),
-                "in_run_round_s": _g(sw, "agent_round_s", "median"),
-                "in_run_round_vs_baseline": ratio(_g(sw, "agent_round_s", "median"), _g(bsw, "agent_round_s", "median")),
-                "cpu_per_step_s_learning_off": ratio(_g(sw, "cpu_learning_off", "cpu_per_episode_s_total"),
-                                                     _g(sw, "steps_per_episode")),
-                "split": _g(sw, "step_split", "critical_path_mean_s", default={}),
-                "idle_rss_mb_max": _g(sw, "memory", "idle_rss_mb", "max")}
-        rounds_ = {}
-        for levers, rd in (lv.get("rounds") or {}).items():
-            if rd:
-                z = _g(rd, "round_wall_s", "median")
-                rounds_[levers] = {"round_s": z, "vs_baseline": ratio(z, _g(fig, "round", "zenoh_s")),
-                                   "vs_tcp": ratio(z, _g(fig, "round", "tcp_s")),
-                                   "vs_gloo": ratio(z, _g(fig, "round", "gloo_s")),
-                                   "phases_s": rd.get("phases_median_s")}
-        bases = [b for b in (lv.get("baselines") or {}).values() if b] + ([base.get("swarm")] if base.get("swarm") else [])
-        spread = {"runs": len(bases),
-                  "step_s": [_g(b, "play_step_s_learning_off") for b in bases],
-                  "iteration_s": [_g(b, "iteration_s", "median") for b in bases]}
-        out[key] = {"runs": rows, "rounds": rounds_, "baseline_repeats": spread}
-    return out
-
-
-def targets(r: dict) -> list[dict]:
-    fig = r["figures"]
-    rows = []
-
-    def add(name, n, value, limit, what, unit="x"):
-        ok = value == value and value <= limit
-        rows.append({"target": name, "n": n, "value": value, "limit": limit, "unit": unit, "what": what,
-                     "verdict": ("PASS" if ok else "MISS") if value == value else "NOT MEASURED",
-                     "over_by": (value / limit) if value == value and limit else float("nan")})
-    for key, f in fig.items():
-        n = int(key)
-        if n in (3, 10):
-            add("iteration_vs_single_process", n, f["iteration"]["ratio_vs_single_process"],
-                TARGETS["iteration_vs_single_process"], "distributed iteration / same N learners in one process")
-        if n == 10:
-            add("iteration_vs_floor_n10", n, f["iteration"]["ratio_vs_floor"], TARGETS["iteration_vs_floor_n10"],
-                "distributed iteration / compute floor")
-            add("step_loop_ms_n10", n, 1e3 * f["step"]["distributed_step_s"], TARGETS["step_loop_ms_n10"],
-                "step loop, learning off (ms per step)", unit="ms")
-        add("cpu_per_agent_step_us", n, 1e6 * f["step"]["cpu_per_agent_step_s"], TARGETS["cpu_per_agent_step_us"],
-            "CPU per agent per step, learning off, /proc (µs; round and ready report included)", unit="µs")
-        add("round_vs_tcp", n, f["round"]["ratio_vs_tcp"], TARGETS["round_vs_tcp"],
-            "Zenoh consensus round (default: shared memory on one host) / raw TCP, same graph and bytes")
-        add("round_vs_gloo", n, f["round"]["ratio_vs_gloo"], TARGETS["round_vs_gloo"],
-            "Zenoh consensus round (default: shared memory on one host) / gloo point-to-point, same tensors")
-        add("round_tcp_only_vs_tcp", n, f["round"]["tcp_only_ratio_vs_tcp"], TARGETS["round_tcp_only_vs_tcp"],
-            "Zenoh consensus round, shared memory off (the multi-host case) / raw TCP")
-        add("replay_vs_lower_bound", n, f["memory"]["replay_ratio"], TARGETS["replay_vs_lower_bound"],
-            "EpisodeReplay.nbytes / lower bound (each observation once)")
-        add("idle_agent_rss_mb", n, f["memory"]["idle_rss_mb_max"], TARGETS["idle_agent_rss_mb"],
-            "largest idle agent RSS (MB)", unit="MB")
-    crit = _g(r, "critic", "10", "ratio_paired_median")
-    add("gnn_vs_mlp_step_n10", 10, crit, TARGETS["gnn_vs_mlp_step_n10"], "GNN critic gradient step / MLP critic's")
-    ex = extrapolate(r)
-    add("hours_20k_episodes_n10", 10, _g(ex, "distributed_hours"), TARGETS["hours_20k_episodes_n10"],
-        "20,000 episodes at N=10, extrapolated (h)", unit="h")
-    return rows
-
-
-def extrapolate(r: dict) -> dict:
-    f = r["figures"].get("10")
-    if not f:
-        return {"available": False, "why": "N=10 not measured"}
-    it = f["iteration"]
-    ck = _g(r, "micro", "checkpoint")
-    every = _g(ck, "every_episodes", default=50)
-    ckpt_total = PAPER_EPISODES / every * 10 * _g(ck, "checkpoint_s", default=0.0) / r["config"]["cores"]
-    startup = _g(f, "scaling", "startup_s", default=0.0)
-    dist = PAPER_EPISODES * it["distributed_s"] + ckpt_total + startup
-    return {"available": True, "episodes": PAPER_EPISODES, "n": 10, "iteration_s": it["distributed_s"],
-            "checkpoints_s_total": ckpt_total, "startup_s": startup,
-            "distributed_hours": dist / 3600, "single_process_hours": PAPER_EPISODES * it["single_process_s"] / 3600,
-            "floor_hours": PAPER_EPISODES * it["floor_s"] / 3600,
-            "iteration_needed_for_target_s": (TARGETS["hours_20k_episodes_n10"] * 3600 - ckpt_total - startup)
-            / PAPER_EPISODES,
-            "note": "the buffer keeps filling for the whole run (RSS grows by replay nbytes per agent); sampling "
-                    "cost does not depend on how full it is"}
-
-
-def _ms(x) -> str:
-    return "-" if x != x else (f"{1e3 * x:.1f}" if x < 10 else f"{x:.0f}")
-
-
-def _x(x) -> str:
-    return "-" if x != x else f"{x:.2f}x"
-
-
-def table_rows(r: dict) -> list[list[str]]:
-    """figure | N | system | reference (what) | reference | system / reference (times and bytes: lower is better)."""
-    rows = [["figure", "N", "system", "reference", "ref", "ratio"]]
-    for key, f in r["figures"].items():
-        s, rd, it, m = f["step"], f["round"], f["iteration"], f["memory"]
-        rows += [
-            ["1 step loop, ms/step (steps/s)", key,
-             f"{_ms(s['distributed_step_s'])} ({s['distributed_steps_per_s']:.0f})", "in-process, same env + actors",
-             f"{_ms(s['inprocess_step_s'])} ({s['inprocess_steps_per_s']:.0f})", _x(s["ratio_vs_inprocess"])],
-            ["1 step loop, ms/step", key, _ms(s["distributed_step_s"]), "1 env step + 1 actor inference",
-             _ms(s["env_step_s"] + s["one_act_s"]), _x(s["ratio_vs_env_step_plus_one_act"])],
-            ["1 CPU per agent-step, µs (play only)", key,
-             f"{_us(s['cpu_per_agent_step_s'])} ({_us(s['cpu_play_per_agent_step_s'])})", "target", "200",
-             _x(ratio(s["cpu_per_agent_step_s"], 200e-6))],
-            ["1 CPU of the env server per step, µs", key, _us(s["cpu_per_env_step_s"]), "-", "-", "-"],
-            ["2 consensus round, ms", key, _ms(rd["zenoh_s"]), "raw TCP, same bytes", _ms(rd["tcp_s"]),
-             _x(rd["ratio_vs_tcp"])],
-            ["2 consensus round, ms", key, _ms(rd["zenoh_s"]), "gloo p2p, same tensors", _ms(rd["gloo_s"]),
-             _x(rd["ratio_vs_gloo"])],
-            ["2 consensus round, ms", key, _ms(rd["zenoh_s"]), "raw TCP + decode/check/mix", _ms(rd["tcp_mix_s"]),
-             _x(rd["ratio_vs_tcp_mix"])],
-            ["2 consensus round, shared memory off, ms", key, _ms(rd["zenoh_tcp_only_s"]), "raw TCP, same bytes",
-             _ms(rd["tcp_s"]), _x(rd["tcp_only_ratio_vs_tcp"])],
-            ["2 consensus round, shared memory off, ms", key, _ms(rd["zenoh_tcp_only_s"]), "gloo p2p, same tensors",
-             _ms(rd["gloo_s"]), _x(rd["tcp_only_ratio_vs_gloo"])],
-            ["3 training iteration, ms", key, _ms(it["distributed_s"]), "1 process, N learners in turn",
-             _ms(it["single_process_s"]), _x(it["ratio_vs_single_process"])],
-            ["3 training iteration, ms", key, _ms(it["distributed_s"]), "compute floor", _ms(it["floor_s"]),
-             _x(it["ratio_vs_floor"])],
-            ["4 idle agent RSS, MB (max)", key, _mb(m["idle_rss_mb_max"]), "same Learner+buffer, no Zenoh",
-             _mb(m["bare_agent_rss_mb"]), _x(ratio(m["idle_rss_mb_max"], m["bare_agent_rss_mb"]))],
-            ["4 replay buffer, MB", key, _mb(_g(m, "replay_nbytes") / 2**20), "each observation once",
-             _mb(_g(m, "replay_lower_bound") / 2**20), _x(m["replay_ratio"])],
-            ["5 bytes on the wire / round, MB", key, f"{_g(rd, 'bytes_per_round') / 1e6:.2f}",
-             f"{rd['links_per_round']:.0f} links x 2 x raw float32", f"{_g(rd, 'raw_bytes_per_round') / 1e6:.2f}",
-             _x(ratio(rd["bytes_per_round"], _g(rd, "raw_bytes_per_round")))],
-        ]
-    for n, c in (r.get("critic") or {}).items():
-        if c:
-            rows.append(["GNN critic gradient step, ms", n, _ms(c["gnn_step_s"]), "MLP critic", _ms(c["mlp_step_s"]),
-                         _x(c["ratio_paired_median"])])
-    return rows
-
-
-def _us(x) -> str:
-    return "-" if x != x else f"{1e6 * x:.0f}"
-
-
-def _mb(x) -> str:
-    return "-" if x != x else f"{x:.0f}"
-
-
-def _print_table(rows: list[list[str]]) -> None:
-    widths = [max(len(str(row[i])) for row in rows) for i in range(len(rows[0]))]
-    for k, row in enumerate(rows):
-        print("  ".join(str(c).ljust(w) if i in (0, 3) else str(c).rjust(w) for i, (c, w) in enumerate(zip(row, widths))))
-        if k == 0:
-            print("  ".join("-" * w for w in widths))
-
-
-def print_report(r: dict) -> None:
-    _print_table(r["table"])
-    print("\nper-step critical path (mean ms; obs published -> next obs published, along the last agent to act):")
-    parts = ("fanout", "agent_wake_decode", "act", "encode_put_action", "action_in_flight", "env_wake_decode",
-             "env_step", "publish")
-    rows = [["N", "cycle", *parts, "fan-out spread"]]
-    for key, f in r["figures"].items():
-        sp = f["step"].get("split") or {}
-        if sp.get("available"):
-            cp = sp["critical_path_mean_s"]
-            rows.append([key, _ms(sp["cycle_s_mean"]), *(_ms(cp[p]) for p in parts), _ms(sp["fanout_spread_s"])])
-    if len(rows) > 1:
-        _print_table(rows)
-    print("\nscaling at density 0.4 (ms; MB):")
-    rows = [["N", "iteration", "1-process", "floor", "round", "TCP round", "gloo round", "links", "MB/round",
-             "startup s"]]
-    for key, f in r["figures"].items():
-        it, rd = f["iteration"], f["round"]
-        rows.append([key, _ms(it["distributed_s"]), _ms(it["single_process_s"]), _ms(it["floor_s"]), _ms(rd["zenoh_s"]),
-                     _ms(rd["tcp_s"]), _ms(rd["gloo_s"]), f"{rd['links_per_round']:.0f}",
-                     f"{rd['bytes_per_round'] / 1e6:.2f}", f"{f['scaling']['startup_s']:.0f}"])
-    _print_table(rows)
-    print("\nZenoh round phases (median ms per agent):")
-    for key, f in r["figures"].items():
-        ph = f["round"].get("phases_s") or {}
-        if ph:
-            print(f"  N={key}: " + ", ".join(f"{k} {_ms(v)}" for k, v in ph.items()))
-    for key, lv in (r.get("lever_figures") or {}).items():
-        print(f"\nlevers at N={key} (same N baseline in this run = 1.00x):")
-        for name, v in lv["runs"].items():
-            print(f"  {name:<48} step {_ms(v['step_s'])} ms ({_x(v['step_vs_baseline'])} of {_ms(v['baseline_step_s'])}), iteration "
-                  f"{_ms(v['iteration_s'])} ms ({_x(v['iteration_vs_baseline'])}; {_x(v['iteration_vs_single_process'])} "
-                  f"of single process), in-run round {_ms(v['in_run_round_s'])} ms ({_x(v['in_run_round_vs_baseline'])})")
-        for name, v in lv["rounds"].items():
-            print(f"  round harness {name:<34} {_ms(v['round_s'])} ms ({_x(v['vs_baseline'])}; {_x(v['vs_tcp'])} of TCP, "
-                  f"{_x(v['vs_gloo'])} of gloo)")
-    for kind, prof in (r.get("profile") or {}).items():
-        if prof and prof.get("profile"):
-            print(f"\npy-spy, N={prof['n']} {kind} (% of on-CPU samples):")
-            for name, pr in prof["profile"].items():
-                if isinstance(pr, dict) and pr.get("samples"):
-                    ops = ", ".join(f"{k} {v}" for k, v in list(pr["ops_pct"].items())[:7])
-                    print(f"  {name} ({pr['samples']} samples): {ops}")
-    print("\ntargets:")
-    for t in r["targets"]:
-        unit = "" if t["unit"] == "x" else f" {t['unit']}"
-        val = "-" if t["value"] != t["value"] else f"{t['value']:.2f}{unit if unit else 'x'}"
-        print(f"  {t['verdict']:<5} {t['target']:<30} N={t['n']:<3} {val:>10}  (limit {t['limit']}{unit or 'x'}) "
-              f"{t['what']}")
-    ex = r["extrapolation"]
-    if ex.get("available"):
-        print(f"\n20,000 episodes at N=10: {ex['distributed_hours']:.2f} h distributed "
-              f"({1e3 * ex['iteration_s']:.0f} ms/iteration), {ex['single_process_hours']:.2f} h in one process, "
-              f"{ex['floor_hours']:.2f} h at the compute floor; the target needs <= "
-              f"{1e3 * ex['iteration_needed_for_target_s']:.0f} ms/iteration")
-    if r["skipped"]:
-        print("\nskipped: " + "; ".join(r["skipped"]))
-    if r["errors"]:
-        print("\nerrors: " + "; ".join(f"{e['section']}: {e['error']}" for e in r["errors"]))
-    m = r["meta"]
-    print(f"\nmachine: {m['machine']['cpu_model']}, {m['machine']['cores_available']} cores; load at start "
-          f"{m['load_at_start']}, at end {m['load_at_end']}; {m['duration_s']:.0f} s")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -668,15 +317,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="a py-spy profiled run at --profile-n (full runs only)")
     ap.add_argument("--profile-n", type=int, default=10)
     ap.add_argument("--levers", action=argparse.BooleanOptionalAction, default=False,
-                    help="measure the candidate fixes (bench/probe.py levers) at --levers-n (full runs only; the probe "
-                         "still hooks the transport of before issue 16 and needs porting, so this is off)")
+                    help="measure the levers (--lever-sets) at --levers-n against paired baselines (full runs only)")
     ap.add_argument("--levers-n", type=int, nargs="+", default=[10])
-    ap.add_argument("--lever-sets", nargs="+",
-                    default=["local_topology", "shm_off"],
-                    help="lever sets for distributed runs: bench/probe.py levers, and shm_off (--shared-memory false)")
+    ap.add_argument("--lever-sets", nargs="+", default=["shm_off"],
+                    help="lever sets (comma lists) for distributed runs: shm_off (--shared-memory false)")
     ap.add_argument("--lever-train-episodes", type=int, default=12)
-    ap.add_argument("--round-lever-sets", nargs="+",
-                    default=["local_topology", "shm_off"])
+    ap.add_argument("--round-lever-sets", nargs="+", default=["shm_off"],
+                    help="lever sets for the consensus-round harness: shm_off")
+    ap.add_argument("--trace", action="store_true",
+                    help="trace the per-N distributed run (DPDAC_TRACE: the env server's and agents' per-step stamps) "
+                         "and report its critical path (bench/probe.py)")
     ap.add_argument("--max-load", type=float, default=None,
                     help="wait until the 1-minute load is at most this (default 1.5 full, off quick; 0: never wait)")
     ap.add_argument("--max-wait", type=float, default=1200.0, help="longest wait for a quiet machine (s)")
@@ -692,6 +342,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="measure only the secure mode's cost: a plain and a --secure run per N, back to back "
                          "(default N: 3 10)")
     args = ap.parse_args(argv)
+    unknown = sorted({x for s in [*args.lever_sets, *args.round_lever_sets] for x in s.split(",")} - set(LEVERS))
+    if unknown:
+        ap.error(f"unknown levers {', '.join(unknown)}: choose from {', '.join(LEVERS)}")
     if args.monitor_only and not args.monitor_pairs:
         ap.error("--monitor-only needs --monitor-pairs K")
     if args.secure_cost and args.agents is None:

@@ -1,10 +1,9 @@
 """A real distributed run (``launch/run_swarm.py``), watched from outside: its metrics.csv and agent CSVs, the
-per-step stamps of ``bench.probe``, RSS / CPU of its processes from /proc, and optionally py-spy profiles."""
+per-step trace stamps (``bench.probe``), RSS / CPU of its processes from /proc, and optionally py-spy profiles."""
 from __future__ import annotations
 
 import csv
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -12,8 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from bench import profile
-from bench.common import PROBE_DIR, ROOT, child_env, proc_cpu, proc_mem, thread_cpu
+from bench.common import ROOT, child_env, proc_cpu, proc_mem, thread_cpu
+from bench.probe import step_split
 from launch import spawn
+from swarm_transport import trace
 from launch.common import med, stats
 
 now = time.monotonic
@@ -51,19 +52,15 @@ def _f(row: dict, key: str) -> float:
 
 def run(n: int, *, task: str, episodes: int, first_train: int, out: Path, seed: int = 0, probe: bool = False,
         profile_s: float = 0.0, profile_from: int | None = None, extra: list[str] | None = None,
-        levers: str = "", timeout_s: float = 600.0, log=print) -> dict:
+        timeout_s: float = 600.0, log=print) -> dict:
     """Run a swarm of N agents for ``episodes`` episodes and measure it. ``first_train`` is the first episode
     with a gradient step (the buffer holds a batch from then on)."""
     profile_from = first_train + 1 if profile_from is None else profile_from
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     env = child_env()
-    if probe or levers:
-        env["PYTHONPATH"] = os.pathsep.join([str(PROBE_DIR), env["PYTHONPATH"]])
     if probe:
-        env["DPDAC_BENCH_PROBE"] = str(out / "probe")
-    if levers:
-        env["DPDAC_BENCH_LEVERS"] = levers
+        env[trace.ENV] = str(out / "probe")     # the explicit trace hooks of the env server and agents
     cmd = spawn.module_command("launch.run_swarm", "--agents", str(n), "--task", task, "--episodes", str(episodes),
                                "--out", str(out), "--seed", str(seed), "--quiet", *(extra or []))
     metrics = out / "metrics.csv"
@@ -131,7 +128,6 @@ def run(n: int, *, task: str, episodes: int, first_train: int, out: Path, seed: 
         raise RuntimeError(f"run_swarm N={n} exited {proc.returncode}: " + launcher_log[-2000:])
     result = analyse(out, n, first_train, episodes)
     result["wall_s"] = wall
-    result["levers"] = levers
     result["launcher_status"] = proc.returncode
     if proc.returncode != 0:
         # every episode is in metrics.csv; the launcher stopped children that had not exited within its grace
@@ -245,64 +241,3 @@ def cpu(marks: dict, n: int, start: str, end: str) -> dict:
             "cpu_per_episode_s_env": per.get("env_server"), "cpu_per_episode_s_topology": per.get("topology"),
             "cpu_busy_cores": total / wall if wall else float("nan"),
             "agent_thread_cpu_per_episode_s": dict(sorted(threads.items(), key=lambda kv: -kv[1])[:8])}
-
-
-def step_split(folder: Path, n: int) -> dict:
-    """Split each step cycle (obs t published -> obs t+1 published) along the agent whose action came last:
-    fan-out (obs in flight to it), its wake-up + decode, its actor inference, its encode+put, the action in
-    flight back, the env server's wake-up + decode, env.step, and the publication (rewards + next obs)."""
-    files = [json.loads(p.read_text()) for p in folder.glob("*.json")] if folder.exists() else []
-    env = next((f for f in files if f["role"] == "env_server"), None)
-    agents = {int(f["role"].split("_")[1]): f for f in files if f["role"].startswith("agent_")}
-    if env is None or len(agents) < n:
-        return {"available": False, "files": len(files)}
-    P = {(e, t): p[1] for (e, t, _), p in zip(env["enc_step"], env["put_step"])}
-    G = {(e, t): (g0, g1) for e, t, g0, g1 in env["gather"]}
-    E = {(g[0], g[1]): s for g, s in zip(env["gather"], env["envstep"])}
-    A = {}
-    for arr, (e, t, i, _) in zip(env["arr_action"], env["dec_action"]):
-        A.setdefault((e, t, i), arr)
-    S, AC = {}, {}
-    for i, f in agents.items():
-        for arr, (e, t, _) in zip(f["arr_step"], f["dec_step"]):
-            S.setdefault((i, e, t), arr)
-        acts = f["act"][len(f["act"]) - len(f["enc_action"]):]
-        for act, (e, t, _), put in zip(acts, f["enc_action"], f["put_action"]):
-            AC[(i, e, t)] = (act[0], act[1], put[0], put[1])
-    parts = {k: [] for k in ("fanout", "agent_wake_decode", "act", "encode_put_action", "action_in_flight",
-                             "env_wake_decode", "env_pre_step", "env_step", "publish")}
-    cycles, fan_mean, fan_last, wake_mean, act_mean, spread = [], [], [], [], [], []
-    put_step = [p[1] - p[0] for p in env["put_step"]]
-    put_reward = [p[1] - p[0] for p in env["put_reward"]]
-    for (e, t), (g0, g1) in G.items():
-        if e < 1 or (e, t) not in P or (e, t + 1) not in P or (e, t) not in E:
-            continue
-        if not all((i, e, t) in S and (i, e, t) in AC and (e, t, i) in A for i in range(n)):
-            continue
-        p0, p1 = P[(e, t)], P[(e, t + 1)]
-        last = max(range(n), key=lambda i: A[(e, t, i)])
-        a0, a1, q0, q1 = AC[(last, e, t)]
-        s = S[(last, e, t)]
-        e0, e1 = E[(e, t)]
-        vals = {"fanout": s - p0, "agent_wake_decode": a0 - s, "act": a1 - a0, "encode_put_action": q1 - a1,
-                "action_in_flight": A[(e, t, last)] - q1, "env_wake_decode": g1 - A[(e, t, last)],
-                "env_pre_step": e0 - g1, "env_step": e1 - e0, "publish": p1 - e1}
-        for k, v in vals.items():
-            parts[k].append(v)
-        cycles.append(p1 - p0)
-        arrivals = [S[(i, e, t)] - p0 for i in range(n)]
-        fan_mean.append(float(np.mean(arrivals)))
-        fan_last.append(max(arrivals))
-        spread.append(max(arrivals) - min(arrivals))
-        wake_mean.append(float(np.mean([AC[(i, e, t)][0] - S[(i, e, t)] for i in range(n)])))
-        act_mean.append(float(np.mean([AC[(i, e, t)][1] - AC[(i, e, t)][0] for i in range(n)])))
-    if not cycles:
-        return {"available": False, "files": len(files)}
-    return {"available": True, "steps": len(cycles), "cycle_s_mean": float(np.mean(cycles)),
-            "cycle_s_median": med(cycles),
-            "critical_path_mean_s": {k: float(np.mean(v)) for k, v in parts.items()},
-            "fanout_mean_over_agents_s": float(np.mean(fan_mean)), "fanout_last_agent_s": float(np.mean(fan_last)),
-            "fanout_spread_s": float(np.mean(spread)),
-            "agent_wake_decode_mean_s": float(np.mean(wake_mean)), "act_mean_s": float(np.mean(act_mean)),
-            "env_put_step_s": med(put_step), "env_put_reward_s": med(put_reward),
-            "step_payload_bytes": med([p[2] for p in env["put_step"]])}

@@ -34,7 +34,7 @@ from swarm_proto.config import RunConfig, read_section, shared_settings
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, check_shape,
                                   decode, encode, step_frames)
 from swarm_proto.net import Deadline, NetConfig
-from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session
+from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session, trace
 from swarm_transport.mailbox import SAMPLE
 from swarm_transport.stats import StatsPublisher
 
@@ -194,6 +194,8 @@ class EnvServer:
         if (msg.episode, msg.t) < self.clock:
             raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
         self.actions[slot] = msg.action      # clipped with the whole joint action in ``gather``
+        if trace.ON:
+            trace.add("got_action", *slot)
 
     def _on_ready(self, agent: int, msg: Ready) -> None:
         """Agents put their ready report again until the episode starts, so repeats are normal: one for an episode
@@ -266,6 +268,7 @@ class EnvServer:
         """The joint action of step t. An agent that missed a step is not waited for again this episode (it
         rejoins at the next one), so a frozen or lagging agent costs at most one action timeout per episode, and
         a dead one (its liveliness token gone) none."""
+        t0 = trace.now() if trace.ON else 0.0
         if t == 0:
             self.lagging: set[int] = set()
         expected = [i for i in self.playing
@@ -293,6 +296,8 @@ class EnvServer:
             np.clip(np.round(joint, out=joint), 0, self.n_actions - 1, out=joint)
         else:
             np.clip(joint, -1.0, 1.0, out=joint)
+        if trace.ON:
+            trace.add("gather", episode, t, t0)
         return joint, missing
 
     def env_action(self, action: np.ndarray):
@@ -304,9 +309,12 @@ class EnvServer:
     def publish(self, episode: int, t: int, obs: np.ndarray, joint: np.ndarray | None, rewards, costs, done: bool,
                 terminated: bool) -> None:
         """One Step per agent, on its own key, with its own reward and cost (one frame laid out for all N)."""
+        t0 = trace.now() if trace.ON else 0.0
         frames = step_frames(episode, t, obs, joint, rewards, costs, done, terminated, self.rid)
         for pub, frame in zip(self.step_pubs, frames):
             pub.put(frame)
+        if trace.ON:
+            trace.add("put_step", episode, t, len(frames[0]), t0)
 
     def play_episode(self, episode: int) -> dict:
         obs, _ = self.env.reset(seed=int(np.random.SeedSequence([self.run.seed, episode]).generate_state(1)[0]))
@@ -320,7 +328,10 @@ class EnvServer:
         for t in range(self.run.episode_length):
             joint, miss = self.gather(episode, t)
             missing += miss
+            t0 = trace.now() if trace.ON else 0.0
             obs, rew, term, trunc, infos = self.env.step({a: self.env_action(joint[i]) for i, a in enumerate(self.agents)})
+            if trace.ON:
+                trace.add("envstep", episode, t, t0)
             r = [float(rew.get(a, 0.0)) for a in self.agents]
             c = [float(infos.get(a, {}).get("cost", 0.0)) for a in self.agents]
             returns += r
@@ -339,6 +350,7 @@ class EnvServer:
 
     def serve(self) -> int:
         signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stopping", True))
+        trace.start("env_server")
         out = Path(self.run.out_dir)
         out.mkdir(parents=True, exist_ok=True)
         self.session = open_session(self.net, name="env_server", is_rendezvous=True)
