@@ -1,0 +1,165 @@
+"""launch/publish_results.py on fixture run folders: what collect copies, and the tables and plots of report
+(hand-computed final means), regenerated from the copied files alone."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from launch.csv_store import open_csv
+from launch.publish_results import collect, main, report
+from launch.toy_study import COLUMNS
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def fake_run(grid: Path, task: str, algo: str, seed: int, episodes: int, ret_offset: float, cost: float,
+             planned: int | None = None) -> Path:
+    d = grid / task / algo / f"seed{seed}"
+    d.mkdir(parents=True)
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean", "loss_actor_mean"])
+        for e in range(episodes):
+            w.writerow([e, e + ret_offset, cost, 0.5, 1.6487212181091309, "" if e == 0 else -1.25e-05])
+    (d / "config.json").write_text(json.dumps({"run": {"task": task, "seed": seed}}))
+    (d / "experiment.json").write_text(json.dumps({
+        "task": task, "algo": algo, "seed": seed, "label": algo, "overrides": {},
+        "config": {"b_bar": 2.0, "M": planned or episodes}}))
+    (d / "run_swarm.log").write_text("...\nwall time 1800.0 s\n=== resume\nwall time 1800.0 s\n")
+    (d / "checkpoints").mkdir()
+    (d / "checkpoints" / "agent_0.pt").write_bytes(b"x" * 100)
+    return d
+
+
+def fake_evaluation(run_dir: Path, returns: list[float], costs: list[float], stale: bool = False,
+                    sampled: tuple[float, float] | None = None, entropy: float | None = None) -> None:
+    report = {"run_dir": str(run_dir), "episodes": len(returns), "deterministic": True, "returns": returns,
+              "costs": costs, "return_mean": sum(returns) / len(returns), "cost_mean": sum(costs) / len(costs),
+              "checkpoint_episode": 20}
+    if sampled is not None:
+        report["sampled"] = {"return_mean": sampled[0], "cost_mean": sampled[1]}
+    if entropy is not None:
+        report["policy"] = {"entropy": entropy, "target_entropy": -2.0, "action_std": entropy / 2,
+                            "deterministic_action_norm": 0.25, "alpha": 0.5, "states": 50}
+    (run_dir / "evaluation.json").write_text(json.dumps(report))
+    if stale:      # a checkpoint written after the evaluation
+        ckpt = run_dir / "checkpoints" / "agent_0.pt"
+        later = (run_dir / "evaluation.json").stat().st_mtime + 10
+        os.utime(ckpt, (later, later))
+
+
+def fake_toy(folder: Path) -> None:
+    folder.mkdir(parents=True)
+    (folder / "summary.json").write_text(json.dumps({"agents": 4, "threshold": 1.0, "seeds": [0, 1]}))
+    for variant, level in (("dpdac", 1.0), ("unconstrained", 2.0)):
+        for seed in (0, 1):
+            with open(folder / f"{variant}_seed{seed}.csv", "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(COLUMNS)
+                for t in range(100):
+                    w.writerow([t, level + 0.1 * seed, level - 0.1 * seed, 0.5, level, level])
+
+
+def test_collect_then_report_from_the_copies_alone(tmp_path):
+    grid = tmp_path / "runs"
+    fake_run(grid, "formation", "dpdac-er", 0, 20, 0.0, 1.5)
+    fake_run(grid, "formation", "dpdac-er", 1, 20, 1.0, 2.5)
+    dac_dir = fake_run(grid, "formation", "dac-er", 0, 10, -5.0, 4.0, planned=20)     # an unfinished run
+    fake_evaluation(grid / "formation" / "dpdac-er" / "seed0", [-10.0, -12.0], [0.0, 1.0], sampled=(-8.0, 3.0),
+                    entropy=1.0)
+    fake_evaluation(grid / "formation" / "dpdac-er" / "seed1", [-13.0, -15.0], [4.0, 5.0], entropy=2.0)
+    fake_evaluation(dac_dir, [-1.0], [9.0], stale=True)                        # not copied
+    results = tmp_path / "results"
+    fake_toy(results / "toy")
+    written = collect([grid], results / "fig1", say=lambda *_: None)
+    assert len(written) == 3
+    copied = results / "fig1" / "formation" / "dpdac-er" / "seed0"
+    assert sorted(p.name for p in copied.iterdir()) == ["config.json", "evaluation.json", "experiment.json",
+                                                        "metrics.csv.xz", "run_info.json"]   # no checkpoints, no logs
+    assert "run_dir" not in json.loads((copied / "evaluation.json").read_text())
+    assert not (results / "fig1" / "formation" / "dac-er" / "seed0" / "evaluation.json").exists()
+    with open_csv(copied / "metrics.csv") as f:                        # stored compressed, read as plain
+        first, second = list(csv.reader(f))[1:3]
+    assert first == ["0", "0", "1.5", "0.5", "1.648721", ""]           # 7 significant digits, ints as they are
+    assert second == ["1", "1", "1.5", "0.5", "1.648721", "-1.25e-05"]
+    info = json.loads((copied / "run_info.json").read_text())
+    assert info["episodes_done"] == 20 and info["wall_s"] == 3600.0 and info["episode_s_sum"] == 10.0
+    shutil.rmtree(grid)                                  # the report needs nothing but results/
+    (results / "README.md").write_text("# Our results\n\nprose\n\n<!-- generated:fig1 -->\nold\n<!-- end:fig1 -->\n"
+                                       "\nmore prose\n")
+    summary = report(results, say=lambda *_: None)
+    by_algo = {r["algo"]: r for r in summary["fig1"]}
+    er = by_algo["dpdac-er"]
+    # last 10% of 20 episodes = episodes 18, 19: returns 18.5 (seed 0) and 19.5 (seed 1)
+    assert er["final_return_mean"] == pytest.approx(19.0) and er["final_return_std"] == pytest.approx(0.5)
+    assert er["final_cost_mean"] == pytest.approx(2.0) and er["holds"] is True and er["seeds_within"] == 1
+    assert er["episodes_within"] == pytest.approx(0.5)   # seed 0 (cost 1.5) always within 2, seed 1 (2.5) never
+    dac = by_algo["dac-er"]
+    assert dac["episodes"] == [10] and dac["final_return_mean"] == pytest.approx(4.0)   # episode 9 - 5
+    assert dac["holds"] is False and dac["wall_h"] == [1.0]
+    # evaluation means: seed 0 return -11, cost 0.5; seed 1 return -14, cost 4.5; b̄ = 2
+    (ev,) = summary["fig1_eval"]
+    assert ev["algo"] == "dpdac-er" and ev["seeds"] == [0, 1] and ev["eval_episodes"] == [2]
+    assert ev["eval_return_mean"] == pytest.approx(-12.5) and ev["eval_return_std"] == pytest.approx(1.5)
+    assert ev["eval_cost_mean"] == pytest.approx(2.5) and ev["eval_cost_std"] == pytest.approx(2.0)
+    assert ev["seeds_within"] == 1
+    # sampled actions on seed 0 alone; the policy statistics on both seeds (entropy 1 and 2, std half of it)
+    assert ev["sampled_seeds"] == [0] and ev["sampled_cost_mean"] == pytest.approx(3.0)
+    assert ev["sampled_return_std"] == pytest.approx(0.0) and ev["policy_seeds"] == [0, 1]
+    assert ev["policy_entropy_mean"] == pytest.approx(1.5) and ev["policy_entropy_std"] == pytest.approx(0.5)
+    assert ev["policy_action_std_mean"] == pytest.approx(0.75) and ev["policy_alpha_mean"] == pytest.approx(0.5)
+    toy = {r["variant"]: r for r in summary["toy"]}
+    assert toy["dpdac"]["final_reward_mean"] == pytest.approx(1.05)
+    assert toy["dpdac"]["final_cost_mean"] == pytest.approx(0.95) and toy["dpdac"]["holds"] is True
+    assert toy["unconstrained"]["holds"] is False
+    text = (results / "README.md").read_text()
+    assert text.startswith("# Our results\n\nprose\n") and "more prose" in text and "\nold\n" not in text
+    assert "| Formation | DPDAC-ER | 2 | 20 | 19.00 ± 0.50 | 2.000 ± 0.500 | 2 | +0.000 | yes | 1/2 | 50% | 1.00, 1.00 |" in text
+    assert "| Formation | DAC-ER | 1 | 10 of 20 | 4.00 ± 0.00 | 4.000 ± 0.000 | 2 | +2.000 | **no** | 0/1 | 0% | 1.00 |" in text
+    assert "<!-- generated:toy -->" in text
+    assert ("| Formation | DPDAC-ER | 2 | 2 | -12.50 ± 1.50 | 2.500 ± 2.000 | 2 | 1/2 | -11.0, -14.0 | 0.50, 4.50 |"
+            in text.split("<!-- generated:fig1_eval -->")[1])
+    assert ("| Formation | DPDAC-ER | 2 (1 sampled) | -8.00 ± 0.00 | 3.000 ± 0.000 | 2 | 1.50 ± 0.50 | -2 | "
+            "0.75 ± 0.25 | 0.25 ± 0.00 | 0.500 ± 0.000 |" in text.split("<!-- generated:fig1_eval -->")[1]), text
+    for png in ("fig1.png", "fig3.png"):
+        assert (results / png).stat().st_size > 20_000
+    assert report(results, say=lambda *_: None) == summary and (results / "README.md").read_text() == text
+
+
+def test_cli_errors_are_one_line(tmp_path, capsys):
+    assert main(["collect", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    (tmp_path / "empty").mkdir()
+    assert main(["collect", str(tmp_path / "empty"), "--out", str(tmp_path / "r")]) == 2
+    assert "no run folders" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    assert "neither folders of run folders" in capsys.readouterr().err
+    run = fake_run(tmp_path / "runs", "formation", "dpdac-er", 0, 10, 0.0, 1.0)
+    (run / "evaluation.json").write_text("{not json")
+    assert main(["collect", str(tmp_path / "runs"), "--out", str(tmp_path / "r" / "fig1")]) == 2
+    assert "evaluation.json: not JSON" in capsys.readouterr().err
+    (run / "evaluation.json").unlink()
+    assert main(["collect", str(tmp_path / "runs"), "--out", str(tmp_path / "r" / "fig1")]) == 0
+    (tmp_path / "r" / "fig1" / "formation" / "dpdac-er" / "seed0" / "evaluation.json").write_text('{"episodes": 2}')
+    assert main(["report", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "evaluation.json: not an evaluation report" in err
+
+
+def test_collect_records_a_variant_the_run_had_no_flag_for(tmp_path):
+    fake_run(tmp_path / "runs", "formation", "dpdac-er", 0, 10, 0.0, 1.0)
+    assert main(["collect", str(tmp_path / "runs"), "--out", str(tmp_path / "r"), "--variant", "mix_targets=false"]) == 0
+    copied = tmp_path / "r" / "formation" / "dpdac-er+mix_targets=False" / "seed0"
+    exp = json.loads((copied / "experiment.json").read_text())
+    assert exp["overrides"] == {"mix_targets": False} and exp["label"] == "dpdac-er+mix_targets=False"
+    (tmp_path / "results").mkdir()
+    shutil.move(str(tmp_path / "r"), str(tmp_path / "results" / "ablation"))
+    rows = report(tmp_path / "results", say=lambda *_: None)["ablation"]
+    assert [r["label"] for r in rows] == ["dpdac-er+mix_targets=False"]
+    assert "| Formation | DPDAC-ER+mix_targets=False | 1 | 10 |" in (tmp_path / "results" / "README.md").read_text()
+    assert (tmp_path / "results" / "ablation.png").exists()
