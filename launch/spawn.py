@@ -1,4 +1,4 @@
-"""The one place of the project's source that starts processes (tests/unit/test_unit_imports.py holds every
+"""The one place of the project's source that starts processes (tests/unit/test_unit_spawn_rule.py holds every
 other module to that): the launcher's children, the grid runner's runs and evaluations, the benchmark's
 workers and profilers, the monitor child, the openssl calls of the secure mode, and the process pools of
 the in-process studies.
