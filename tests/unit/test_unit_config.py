@@ -217,9 +217,11 @@ def test_net_config_rejects_round_timeout_not_below_lease():
 
 
 def test_task_is_a_builtin_name_or_a_factory_path():
-    from swarm_proto.config import BUILTIN_TASKS, RunConfig
+    from agent_node import table2
+    from swarm_proto.config import BUILTIN_TASKS, PAPER_TASKS, RunConfig
     from swarm_tasks import TASK_NAMES
-    assert set(BUILTIN_TASKS) == set(TASK_NAMES)
+    assert TASK_NAMES is BUILTIN_TASKS and BUILTIN_TASKS == (*PAPER_TASKS, "toy")   # one list of names
+    assert table2.TASKS == PAPER_TASKS   # Table 2 has a column for each paper task, in the same order
     assert build(RunConfig, {"task": "mypkg.envs:make_arena"}).task == "mypkg.envs:make_arena"
     with pytest.raises(ValueError, match="unknown task 'hover'"):
         build(RunConfig, {"task": "hover"})
