@@ -37,7 +37,7 @@ from swarm_proto import keys
 from swarm_proto.config import RunConfig, read_section, settings_differences, shared_settings
 from swarm_proto.messages import Ack, ProtocolError, Reject, RejectCounter, decode
 from swarm_proto.net import Deadline, NetConfig
-from swarm_transport import exit_process, open_session
+from swarm_transport import exit_process, open_session, trace
 from swarm_transport.stats import StatsPublisher
 
 log = logging.getLogger("agent")
@@ -248,6 +248,7 @@ class AgentNode(EpisodePlay, ConsensusRounds):
 
     def run_forever(self) -> int:
         torch.set_num_threads(1)
+        trace.start(self.name)
         session = open_session(self.net, name=self.name, agent=self.agent if self.agent >= 0 else None)
         log_file = None
         monitor = None

@@ -8,6 +8,7 @@ import numpy as np
 
 from agent_node.exits import Stopped
 from swarm_proto.messages import ProtocolError, Reject
+from swarm_transport import trace
 
 OVERTAKEN = object()    # a later episode started while we waited for a step of this one
 OVERTAKEN_GRACE_S = 0.5   # how long the next step may be late before a later episode's start counts as overtaking
@@ -51,7 +52,10 @@ class EpisodePlay:
         complete = True
         while not step.done:
             t = step.t
+            t0 = trace.now() if trace.ON else 0.0
             for j, action in self.act(step.obs).items():
+                if trace.ON:
+                    trace.add("act", episode, t, t0)
                 link.put_action(j, episode, t, action)
             since = time.monotonic()
             got = link.wait_for(lambda: self._step_outcome(episode, t, since),

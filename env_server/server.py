@@ -32,7 +32,7 @@ from swarm_proto.config import RunConfig, read_section, shared_settings
 from swarm_proto.messages import (Ack, Action, Control, ProtocolError, Ready, Reject, RejectCounter, check_shape,
                                   decode, encode, step_frames)
 from swarm_proto.net import Deadline, NetConfig
-from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session
+from swarm_transport import BLOCK, DROP, Mailbox, exit_process, open_session, trace
 from swarm_transport.mailbox import SAMPLE
 from swarm_transport.stats import StatsPublisher
 from swarm_tasks.contract import (all_agents, make_task, reset_seed, stack_observations, step_costs,
@@ -126,6 +126,8 @@ class EnvServer:
         if (msg.episode, msg.t) < self.clock:
             raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
         self.actions[slot] = msg.action      # clipped with the whole joint action in ``gather``
+        if trace.ON:
+            trace.add("got_action", *slot)
 
     def _on_ready(self, agent: int, msg: Ready) -> None:
         """Agents put their ready report again until the episode starts, so repeats are normal: one for an episode
@@ -198,6 +200,7 @@ class EnvServer:
         """The joint action of step t. An agent that missed a step is not waited for again this episode (it
         rejoins at the next one), so a frozen or lagging agent costs at most one action timeout per episode, and
         a dead one (its liveliness token gone) none."""
+        t0 = trace.now() if trace.ON else 0.0
         if t == 0:
             self.lagging: set[int] = set()
         expected = [i for i in self.playing
@@ -225,6 +228,8 @@ class EnvServer:
             np.clip(np.round(joint, out=joint), 0, self.n_actions - 1, out=joint)
         else:
             np.clip(joint, -1.0, 1.0, out=joint)
+        if trace.ON:
+            trace.add("gather", episode, t, t0)
         return joint, missing
 
     def env_action(self, action: np.ndarray):
@@ -233,9 +238,12 @@ class EnvServer:
     def publish(self, episode: int, t: int, obs: np.ndarray, joint: np.ndarray | None, rewards, costs, done: bool,
                 terminated: bool) -> None:
         """One Step per agent, on its own key, with its own reward and cost (one frame laid out for all N)."""
+        t0 = trace.now() if trace.ON else 0.0
         frames = step_frames(episode, t, obs, joint, rewards, costs, done, terminated, self.rid)
         for pub, frame in zip(self.step_pubs, frames):
             pub.put(frame)
+        if trace.ON:
+            trace.add("put_step", episode, t, len(frames[0]), t0)
 
     def play_episode(self, episode: int) -> dict:
         obs, _ = self.env.reset(seed=reset_seed(self.run.seed, episode))
@@ -249,7 +257,10 @@ class EnvServer:
         for t in range(self.run.episode_length):
             joint, miss = self.gather(episode, t)
             missing += miss
+            t0 = trace.now() if trace.ON else 0.0
             obs, rew, term, trunc, infos = self.env.step({a: self.env_action(joint[i]) for i, a in enumerate(self.agents)})
+            if trace.ON:
+                trace.add("envstep", episode, t, t0)
             r = step_rewards(rew, self.agents)
             c = step_costs(infos, self.agents)
             returns += r
@@ -268,6 +279,7 @@ class EnvServer:
 
     def serve(self) -> int:
         signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stopping", True))
+        trace.start("env_server")
         out = Path(self.run.out_dir)
         out.mkdir(parents=True, exist_ok=True)
         self.session = open_session(self.net, name="env_server", is_rendezvous=True)

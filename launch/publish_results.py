@@ -10,7 +10,7 @@ with 7 significant digits (float32 parameters carry no more; it halves the files
 stored xz-compressed as ``metrics.csv.xz`` (a quarter of the size); every loader reads ``x.csv`` or
 ``x.csv.xz`` alike (launch/csv_store.py).
 
-    python launch/publish_results.py collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
+    python -m launch.publish_results collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
 
 ``report`` reads only the committed files and rewrites, in ``results/``:
 
@@ -29,7 +29,7 @@ stored xz-compressed as ``metrics.csv.xz`` (a quarter of the size); every loader
                     cost and the policies' entropy against H_0, pre-tanh std, |tanh(mean)| and α; the prose
                     around the blocks is left as it is
 
-    python launch/publish_results.py report results
+    python -m launch.publish_results report results
 
 "Holds" means the mean over seeds of the final cost is at most b̄, strictly (the margin cost − b̄ is printed
 next to it); the table also counts the seeds whose own final cost is at most b̄. A run that has not done all its episodes is reported with the episodes it did.
@@ -46,15 +46,14 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a source checkout
-    sys.path.insert(0, str(ROOT))
 
-from bench.common import machine  # noqa: E402
-from launch.csv_store import copy_csv_rounded, csv_exists, find_csv  # noqa: E402
-from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,  # noqa: E402
+from launch.common import machine
+from launch.csv_store import copy_csv_rounded, csv_exists, find_csv
+from launch.experiment.summary import evaluation_outdated
+from launch.experiment_config import TASKS
+from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,
                                     variant_label)
-from launch.plots import read_metrics  # noqa: E402
-from launch.run_experiment import evaluation_outdated  # noqa: E402
+from launch.plots import read_metrics
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
 TAIL_FRACTION = 0.1
@@ -62,7 +61,6 @@ TOY_VARIANTS = ("dpdac", "centralized", "unconstrained")
 TOY_NAMES = {"dpdac": "DPDAC (decentralized, linear)", "centralized": "DPDAC, centralized",
              "unconstrained": "unconstrained (Hu et al.)"}
 ALGO_ORDER = ("dpdac-er", "dpdac", "masac-lag", "dac-er", "masac")
-TASK_ORDER = ("aggregation", "swapping", "formation", "formation3d")
 WALL_RE = re.compile(r"^wall time ([0-9.]+) s$", re.M)
 
 
@@ -140,7 +138,7 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> float:
 def _group_order(key: tuple[str, str]) -> tuple:
     task, label = key
     algo = label.split("+")[0]
-    return (TASK_ORDER.index(task) if task in TASK_ORDER else 99,
+    return (TASKS.index(task) if task in TASKS else 99,
             ALGO_ORDER.index(algo) if algo in ALGO_ORDER else 99, label)
 
 

@@ -7,9 +7,9 @@
 
 and, at run time, that importing every pure module in a fresh interpreter leaves ``zenoh`` out of ``sys.modules``.
 
-A rule is a function from the parsed modules to its violations, registered with ``@rule``; a new one (part B's
-"nothing outside the spawn helper starts processes") is one more such function in the marked place below. Each rule
-also has a test that plants a violation in a made-up module and sees it caught.
+A rule is a function from the parsed modules to its violations, registered with ``@rule``; a new one is one more
+such function in the marked place below. Each rule also has a test that plants a violation in a made-up module and
+sees it caught.
 """
 from __future__ import annotations
 
@@ -169,10 +169,9 @@ def key_strings_are_built_only_in_keys(modules: list[Module]) -> list[str]:
     return out
 
 
-# --- one more rule goes here (part B): "nothing outside the spawn helper starts processes" -----------------------
-# Write it as ``@rule def processes_start_only_in_the_spawn_helper(modules) -> list[str]`` (e.g. a call of
-# subprocess.Popen/run/call, os.fork/exec*/spawn* or multiprocessing.Process in any module but the helper), and add
-# a planted-violation case for it to PLANTED below.
+# --- one more rule goes here -------------------------------------------------------------------------------------
+# Write it as ``@rule def the_rule(modules) -> list[str]`` and add a planted-violation case for it to PLANTED below.
+# ("Nothing outside the spawn helper starts processes" is held by tests/unit/test_unit_spawn_rule.py.)
 
 
 PLANTED = {
