@@ -36,6 +36,7 @@ import torch
 
 from agent_node.algorithms import algo
 from agent_node.config import LearnerConfig
+from launch.common import write_json
 from swarm_proto.config import RunConfig, cost_threshold, read_section
 from swarm_tasks.contract import make_task, reset_seed, stack_observations, step_costs, step_rewards
 
@@ -246,9 +247,7 @@ def evaluate_run(run_dir: Path, episodes: int = 10, write: bool = True, sampled:
             report["sampled"] = _moments([play(policy, s, deterministic=False) for s in seeds])
     report["seconds"] = time.monotonic() - started
     if write:
-        tmp = run_dir / "evaluation.json.tmp"
-        tmp.write_text(json.dumps(report, indent=2))
-        tmp.replace(run_dir / "evaluation.json")
+        write_json(run_dir / "evaluation.json", report)
     return report
 
 

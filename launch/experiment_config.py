@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 from agent_node import table2
+from launch.common import write_json
 
 TASKS = table2.TASKS
 TABLE2_SOURCE = "agent_node/table2.py"   # what a run records as its config file when it ran the paper's table
@@ -249,7 +250,7 @@ def write_configs(out: Path) -> list[Path]:
     paths = []
     for task in TASKS:
         path = out / f"{task}.json"
-        path.write_text(json.dumps(table2.config(task), indent=2) + "\n")
+        write_json(path, table2.config(task))
         paths.append(path)
     return paths
 

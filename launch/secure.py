@@ -36,6 +36,7 @@ from collections import Counter
 from pathlib import Path
 
 from launch import spawn
+from launch.common import write_json
 from launch.make_certs import common_name, process_names, write_run_certs
 
 log = logging.getLogger("run_swarm")
@@ -312,17 +313,13 @@ class LogWatch:
         none is writing its own file), also the env server's ``refused`` in env_server.json."""
         counts = {name: {r: 0 for r in REASONS} for name in names}
         counts.update(self.snapshot())
-        tmp = self.path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(counts, indent=2, sort_keys=True))
-        os.replace(tmp, self.path)
+        write_json(self.path, counts, sort_keys=True)
         env = self.path.parent / "env_server.json"
         if final and "env_server" in counts and env.exists():
             try:
                 data = json.loads(env.read_text())
                 data["refused"] = counts["env_server"]
-                tmp = env.with_suffix(".tmp")
-                tmp.write_text(json.dumps(data, indent=2, sort_keys=True))
-                os.replace(tmp, env)
+                write_json(env, data, sort_keys=True)
             except (OSError, ValueError) as err:
                 log.warning("could not add the refusals to %s: %s", env, err)
         return counts
