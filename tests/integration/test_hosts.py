@@ -274,8 +274,12 @@ def test_partitioned_host_heals_and_its_agents_rejoin(hosts, tmp_path):
     # after the heal the env server sees every agent ready again, to the end of the run
     assert any(t > healed for _, t in metrics), "no episode was logged after the heal"
     assert all(int(r["agents_ready"]) == N_AGENTS for r, _ in metrics[-3:]), [r["agents_ready"] for r, _ in metrics]
-    # c's agent plays whole episodes again, and parameters cross between b and c again, both ways
-    c_after = [r for r, t in c_agents if t > healed]
+    # c's agent plays whole episodes again, and parameters cross between b and c again, both ways. The episode c was
+    # in when cut off ends only after its step and action timeouts (7 s), so its incomplete row can appear after the
+    # heal (once seen in CI); only episodes the env server had not ended by the heal count, and the first of those may
+    # lose a step while the routes come back
+    ended_by_heal = sum(1 for _, t in metrics if t <= healed)
+    c_after = [r for r, t in c_agents if t > healed and int(r["episode"]) >= ended_by_heal]
     assert c_after and all(int(r["complete"]) == 1 for r in c_after[1:]), [(r["episode"], r["complete"]) for r in c_after]
     assert any(id_list(r["received_from"]) & set(AGENTS_ON["b"]) for r in c_after), "c never got b's parameters again"
     assert any(id_list(r["received_from"]) & set(AGENTS_ON["c"]) for r, t in b_agents if t > healed), \
