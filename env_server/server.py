@@ -63,6 +63,7 @@ class EnvServer:
         self.ready: dict[int, dict[int, Ready]] = {}                   # episode -> agent -> report
         self.counted: dict[int, int] = {}   # agent -> the last episode whose barrier its ready report was counted in
         self.alive: set[int] = set()
+        self.news = 0                      # actions stored and liveliness changes so far: what a wait looks at again
         self.received = Counter()          # messages received per kind, to show nothing else ever arrives
         self.max_payload = 0
         self.missing_actions = 0
@@ -83,6 +84,7 @@ class EnvServer:
             if agent >= self.run.n_agents:   # a token for an agent this run does not have is never waited for
                 self.rejects.add(ProtocolError(Reject.SENDER, f"liveliness of agent {agent} >= N"), str(obj.key_expr))
                 return
+            self.news += 1
             if obj.kind == SampleKind.PUT:
                 self.alive.add(agent)
             else:
@@ -126,6 +128,7 @@ class EnvServer:
         if (msg.episode, msg.t) < self.clock:
             raise ProtocolError(Reject.STALE, f"action for {msg.episode}/{msg.t}, now {self.clock}")
         self.actions[slot] = msg.action      # clipped with the whole joint action in ``gather``
+        self.news += 1
         if trace.ON:
             trace.add("got_action", *slot)
 
@@ -207,8 +210,13 @@ class EnvServer:
                     if (i in self.alive or episode == self.first_episode) and i not in self.lagging]
         # an agent whose liveliness token goes away while we wait (killed) is not waited for any longer
         waiting = set(expected)
+        looked_at = -1
 
         def all_in() -> bool:
+            nonlocal looked_at
+            if self.news == looked_at:     # no action came and no agent left since the last look
+                return False
+            looked_at = self.news
             for i in list(waiting):
                 if (episode, t, i) in self.actions or (i not in self.alive and episode != self.first_episode):
                     waiting.discard(i)

@@ -58,6 +58,9 @@ Choices where the design is silent:
 
 from __future__ import annotations
 
+import functools
+import math
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -76,24 +79,42 @@ N_NEIGHBOURS = 4
 def ideal_positions(positions_ND: np.ndarray, radius: float = FORMATION_RADIUS) -> np.ndarray:
     """Evenly spaced points of the formation circle, anchored at the smallest polar angle in [0, 2 pi), (N, d)."""
     n_agents, dim = positions_ND.shape
-    centroid_D = positions_ND.mean(axis=0)
+    centroid_D = centroid(positions_ND)
     relative_ND = positions_ND - centroid_D
     angles_in_minus_pi_to_pi_N = np.arctan2(relative_ND[:, 1], relative_ND[:, 0])
     # into [0, 2 pi) by adding 2 pi to negative angles, as the authors do, then the smallest
     angles_in_zero_to_two_pi_N = np.where(
         angles_in_minus_pi_to_pi_N < 0.0, angles_in_minus_pi_to_pi_N + 2.0 * np.pi, angles_in_minus_pi_to_pi_N
     )
-    anchor_angle = angles_in_zero_to_two_pi_N.min()
-    angles_N = anchor_angle + 2.0 * np.pi * np.arange(n_agents) / n_agents
+    anchor_angle = np.minimum.reduce(angles_in_zero_to_two_pi_N)
+    angles_N = anchor_angle + _ring_steps(n_agents)
     offsets_ND = np.zeros((n_agents, dim))
     offsets_ND[:, 0] = radius * np.cos(angles_N)
     offsets_ND[:, 1] = radius * np.sin(angles_N)
     return centroid_D + offsets_ND
 
 
+@functools.lru_cache(maxsize=16)
+def _ring_steps(n_agents: int) -> np.ndarray:
+    """2 pi k / N for k = 0..N-1 (read-only: the same array every step)."""
+    steps = 2.0 * np.pi * np.arange(n_agents) / n_agents
+    steps.flags.writeable = False
+    return steps
+
+
+def centroid(positions_ND: np.ndarray) -> np.ndarray:
+    """The agents' mean position: the value of ``positions_ND.mean(axis=0)`` without its Python wrappers."""
+    return np.add.reduce(positions_ND, axis=0) / len(positions_ND)
+
+
+def _norms(x: np.ndarray, axis: int) -> np.ndarray:
+    """``np.linalg.norm(x, axis=axis)`` for a real array, the same values in two ufunc calls."""
+    return np.sqrt(np.add.reduce(x * x, axis=axis))
+
+
 def matched_distance(positions_ND: np.ndarray, targets_ND: np.ndarray) -> float:
     """Sum of agent-to-target distances under the optimal (Hungarian) one-to-one matching."""
-    distances_NN = np.linalg.norm(positions_ND[:, None, :] - targets_ND[None, :, :], axis=-1)
+    distances_NN = _norms(positions_ND[:, None, :] - targets_ND[None, :, :], axis=-1)
     rows, cols = linear_sum_assignment(distances_NN)
     return float(distances_NN[rows, cols].sum())
 
@@ -102,7 +123,8 @@ def formation_reward_and_cost(positions_ND: np.ndarray, landmark_D: np.ndarray) 
     """The shared reward and the shared cost of a state (see the module table)."""
     shape_error = matched_distance(positions_ND, ideal_positions(positions_ND))
     colliding_ordered_pairs = int(close_neighbour_counts(positions_ND, COLLISION_DISTANCE).sum())
-    cost = float(np.linalg.norm(positions_ND.mean(axis=0) - landmark_D))
+    gap_D = centroid(positions_ND) - landmark_D
+    cost = math.sqrt(gap_D.dot(gap_D))   # np.linalg.norm of a vector, without its wrappers
     return -shape_error - colliding_ordered_pairs, cost
 
 
@@ -117,8 +139,8 @@ def formation_observations(
     if local:
         offsets_ND = landmark_D - positions_ND
     else:
-        offsets_ND = np.broadcast_to(landmark_D - positions_ND.mean(axis=0), positions_ND.shape)
-    norms_N1 = np.linalg.norm(offsets_ND, axis=1, keepdims=True)
+        offsets_ND = np.broadcast_to(landmark_D - centroid(positions_ND), positions_ND.shape)
+    norms_N1 = _norms(offsets_ND, axis=1)[:, None]
     return np.concatenate(
         [
             velocities_ND,

@@ -10,11 +10,24 @@ from __future__ import annotations
 import numpy as np
 
 
+_last_state: tuple = ()   # (key of the positions, offsets, distances) of the last call
+
+
 def _pairwise(positions_ND: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """offsets[i, j] = p_j - p_i, shape (N, N, d), and distances ||p_j - p_i|| with inf for j == i."""
+    """offsets[i, j] = p_j - p_i, shape (N, N, d), and distances ||p_j - p_i|| with inf for j == i (read-only).
+
+    A task's reward and its observations both need them for the same state, one after the other: the last result
+    is kept and given again for positions equal in shape, dtype and every byte."""
+    global _last_state
+    key = (positions_ND.shape, positions_ND.dtype.str, positions_ND.tobytes())
+    last = _last_state   # one read: another thread may replace it meanwhile
+    if last and last[0] == key:
+        return last[1], last[2]
     offsets_NND = positions_ND[None, :, :] - positions_ND[:, None, :]
-    distances_NN = np.sqrt(np.sum(offsets_NND**2, axis=-1))
-    np.fill_diagonal(distances_NN, np.inf)  # an agent is never its own neighbour
+    distances_NN = np.sqrt(np.add.reduce(offsets_NND * offsets_NND, axis=-1))
+    distances_NN.flat[:: len(distances_NN) + 1] = np.inf  # an agent is never its own neighbour
+    offsets_NND.flags.writeable = distances_NN.flags.writeable = False
+    _last_state = (key, offsets_NND, distances_NN)
     return offsets_NND, distances_NN
 
 
@@ -28,7 +41,9 @@ def nearest_offsets(positions_ND: np.ndarray, k: int) -> np.ndarray:
     # np.lexsort sorts by its last key first: distance, then x, then y (, then z).
     sort_keys = [offsets[..., axis] for axis in reversed(range(dim))] + [distances]
     order = np.lexsort(sort_keys, axis=-1)[:, : min(k, n_agents - 1)]
-    nearest = np.take_along_axis(offsets, order[..., None], axis=1)
+    nearest = offsets[np.arange(n_agents)[:, None], order]   # (N, k, d), as take_along_axis gives it
+    if nearest.shape[1] == k:
+        return nearest.reshape(n_agents, k * dim)
     padded = np.zeros((n_agents, k, dim))
     padded[:, : nearest.shape[1]] = nearest
     return padded.reshape(n_agents, k * dim)

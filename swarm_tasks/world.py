@@ -24,7 +24,9 @@ def integrate(
     positions_ND: np.ndarray, velocities_ND: np.ndarray, actions_ND: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """One step of the dynamics; returns new (positions, velocities), inputs untouched."""
-    actions_ND = np.clip(np.nan_to_num(actions_ND, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+    # NaN -> 0, then into [-1, 1] (+-inf to the bound): the values of nan_to_num + clip in four ufunc calls, without
+    # their Python wrappers (~40 µs a step for the env server, which steps on every agent's critical path)
+    actions_ND = np.minimum(np.maximum(np.where(np.isnan(actions_ND), 0.0, actions_ND), -1.0), 1.0)
     velocities_ND = (1.0 - DAMPING) * velocities_ND + (SENSITIVITY * actions_ND / MASS) * DT
     return positions_ND + DT * velocities_ND, velocities_ND
 

@@ -52,6 +52,21 @@ def test_nearest_offsets_sorted_with_ties_broken_by_offset_and_zero_padding():
     assert nearest_offsets(positions[:1], 2).tolist() == [[0.0, 0.0, 0.0, 0.0]]
 
 
+def test_pairwise_geometry_is_kept_for_one_state_and_never_goes_stale():
+    # the reward and the observations of one state share one pairwise computation (geometry._pairwise keeps the
+    # last); a state changed in place, or another of the same size, must be computed afresh
+    positions = np.array([[0.0, 0.0], [0.05, 0.0], [1.0, 1.0]])
+    assert close_neighbour_counts(positions, 0.08).tolist() == [1, 1, 0]
+    first = nearest_offsets(positions, 1)
+    np.testing.assert_array_equal(first, [[0.05, 0.0], [-0.05, 0.0], [-0.95, -1.0]])
+    positions[2] = [0.0, 0.07]            # in place: same array, new state
+    assert close_neighbour_counts(positions, 0.08).tolist() == [2, 1, 1]
+    np.testing.assert_array_equal(nearest_offsets(positions, 1), [[0.05, 0.0], [-0.05, 0.0], [0.0, -0.07]])
+    np.testing.assert_array_equal(nearest_offsets(positions.reshape(2, 3)[:, :2].copy(), 1),
+                                  [[0.0, 0.0], [0.0, 0.0]])   # another shape (one neighbour, zero padded)
+    assert first.flags.writeable   # what callers get back is their own array
+
+
 def test_close_neighbour_counts_are_strict():
     positions = np.array([[0.0, 0.0], [0.08, 0.0], [0.0, 0.0799]])
     np.testing.assert_array_equal(close_neighbour_counts(positions, 0.08), [1, 0, 1])
