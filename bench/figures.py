@@ -35,6 +35,8 @@ def figures(r: dict) -> dict:
     out = {}
     ncores = r["config"]["cores"]
     act1 = get(r, "micro", "actor_inference", "torch_warm_s")
+    hop_rtt = get(r, "micro", "message_floor", "rtt_s", "median")
+    hop_cpu = get(r, "micro", "message_floor", "cpu_per_exchange_s_echo")   # one end of one exchange
     for key, d in r["per_n"].items():
         n = int(key)
         ip, sw = d.get("inprocess") or {}, d.get("swarm") or {}
@@ -56,7 +58,12 @@ def figures(r: dict) -> dict:
                      "ratio_vs_inprocess": ratio(dist_step, in_step),
                      "env_step_s": env_step, "one_act_s": act1, "ratio_vs_env_step_plus_one_act":
                      ratio(dist_step, env_step + act1),
-                     "split": sw.get("step_split")}
+                     "split": sw.get("step_split"),
+                     # the floor (bench/floor.py): one Zenoh exchange per agent per step costs each end hop_cpu, and
+                     # the env server is one end of all N of them, one after another, before its env step
+                     "floor_rtt_s": hop_rtt, "floor_cpu_per_exchange_s": hop_cpu,
+                     "cpu_play_vs_floor": ratio(get(sw, "agent_cpu_play_per_step_s_learning_off"), hop_cpu),
+                     "floor_step_s": n * hop_cpu + env_step, "step_vs_floor": ratio(dist_step, n * hop_cpu + env_step)}
         # 2. round
         z, t, g, tm = (get(rd, m, "round_wall_s", "median") for m in ("zenoh", "tcp", "gloo", "tcp_mix"))
         zt = get(rd, "zenoh_tcp", "round_wall_s", "median")
@@ -250,6 +257,11 @@ def table_rows(r: dict) -> list[list[str]]:
              f"{us(s['cpu_per_agent_step_s'])} ({us(s['cpu_play_per_agent_step_s'])})", "target", "200",
              times(ratio(s["cpu_per_agent_step_s"], 200e-6))],
             ["1 CPU of the env server per step, µs", key, us(s["cpu_per_env_step_s"]), "-", "-", "-"],
+            ["1 CPU per agent-step, play only, µs", key, us(s.get("cpu_play_per_agent_step_s", float("nan"))),
+             "1 Zenoh exchange, one end", us(s.get("floor_cpu_per_exchange_s", float("nan"))),
+             times(s.get("cpu_play_vs_floor", float("nan")))],
+            ["1 step loop, ms/step", key, ms(s["distributed_step_s"]), "N exchanges at the env + env step",
+             ms(s.get("floor_step_s", float("nan"))), times(s.get("step_vs_floor", float("nan")))],
             ["2 consensus round, ms", key, ms(rd["zenoh_s"]), "raw TCP, same bytes", ms(rd["tcp_s"]),
              times(rd["ratio_vs_tcp"])],
             ["2 consensus round, ms", key, ms(rd["zenoh_s"]), "gloo p2p, same tensors", ms(rd["gloo_s"]),

@@ -180,7 +180,7 @@ class Bench:
         return out
 
     def run(self) -> dict:
-        from bench import micro, profile, swarm_runs
+        from bench import floor, micro, profile, swarm_runs
         from launch import inprocess
         a = self.args
         r = self.result
@@ -201,6 +201,8 @@ class Bench:
             if a.monitor_only:
                 return r
         r["micro"] = {
+            "message_floor": self.section("Zenoh message floor: ping-pong between two processes", floor.message_floor,
+                                          exchanges=1000 if a.quick else 3000),
             "actor_inference": self.section("actor inference torch vs numpy", micro.actor_inference, a.task,
                                             a.hidden, a.seed),
             "checkpoint": self.section("checkpoint cost (N=10)", micro.checkpoint_cost, 10, task=a.task,
