@@ -10,7 +10,6 @@ import math
 
 import numpy as np
 import torch
-from torch.nn.utils import parameters_to_vector
 
 from agent_node.config import LearnerConfig, discounted_threshold
 from agent_node.losses import actor_loss, critic_loss, critic_targets, dual_loss, temperature_loss
@@ -36,20 +35,9 @@ def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) ->
             t.mul_(1.0 - tau).add_(s, alpha=tau)
 
 
-def copy_into_parameters(vec: np.ndarray, params: list[torch.nn.Parameter]) -> None:
-    """The inverse of ``parameters_to_vector``, written in place: the parameters keep their storage (which the
-    optimizers and ``NumpyPolicy`` rely on) and their version counters move on."""
-    if vec.size != sum(p.numel() for p in params):
-        raise ValueError(f"vector of {vec.size} values for {sum(p.numel() for p in params)} parameters")
-    flat = torch.from_numpy(np.ascontiguousarray(vec))
-    offset = 0
-    with torch.no_grad():
-        for p in params:
-            p.copy_(flat[offset:offset + p.numel()].view_as(p))
-            offset += p.numel()
-
-
 class Learner:
+    _groups_of: tuple | None = None   # (the networks, their consensus groups), see _groups
+    _arrays_of: tuple | None = None   # (the groups, their parameters' data pointers, numpy views), see _group_arrays
     def __init__(self, *, agent: int, n_agents: int, obs_dim: int, act_dim: int, cfg: LearnerConfig,
                  episode_length: int, seed: int):
         self.agent, self.n_agents, self.cfg = agent, n_agents, cfg
@@ -183,6 +171,14 @@ class Learner:
 
     # --- consensus ----------------------------------------------------------------------------------------
     def _groups(self) -> dict[str, list[torch.nn.Parameter]]:
+        """The parameter groups of a consensus round, built once per set of networks (listing a module's parameters
+        costs ~0.2 ms, and a round asks for them two or three times)."""
+        nets = (self.q1, self.q2, self.actor, self.qc, self.q1_target, self.q2_target, self.qc_target)
+        if self._groups_of is None or any(a is not b for a, b in zip(self._groups_of[0], nets)):
+            self._groups_of = (nets, self._list_groups())
+        return self._groups_of[1]
+
+    def _list_groups(self) -> dict[str, list[torch.nn.Parameter]]:
         groups = {"critic_r": [*self.q1.parameters(), *self.q2.parameters()], "actor": list(self.actor.parameters())}
         if self.cfg.safe:
             groups["critic_c"] = list(self.qc.parameters())
@@ -197,26 +193,45 @@ class Learner:
                 groups["critic_c_target"] = list(self.qc_target.parameters())
         return groups
 
+    def _group_arrays(self) -> dict[str, list[np.ndarray]]:
+        """numpy views of every group's parameters, on the parameters' own storage. Made once (``detach().numpy()``
+        costs ~8 µs a tensor, ~0.35 ms a round) and made again when a parameter's storage moved (``.data``
+        assigned, a state loaded with ``assign=True``), which its data pointer shows."""
+        groups = self._groups()
+        pointers = [p.data_ptr() for ps in groups.values() for p in ps]
+        cached = self._arrays_of
+        if cached is None or cached[0] is not groups or cached[1] != pointers:
+            cached = self._arrays_of = (groups, pointers,
+                                        {name: [p.detach().numpy() for p in ps] for name, ps in groups.items()})
+        return cached[2]
+
     def consensus_vectors(self) -> dict[str, np.ndarray]:
         """(ω^r, ω^c, θ, λ) as flat float32 vectors (and the target critics ω̄^r, ω̄^c with ``mix_targets``).
         λ itself is averaged, as in Algorithm 1 (not log λ)."""
-        with torch.no_grad():
-            # (torch.cat makes a new tensor: its numpy view is already a copy of the parameters, float32)
-            out = {name: parameters_to_vector(ps).numpy() for name, ps in self._groups().items()}
-            if self.cfg.safe:
-                out["lambda"] = np.array([self.lam], np.float32)
+        # one numpy concatenate of the parameters' own float32 arrays (a copy): the values of parameters_to_vector
+        out = {name: np.concatenate([a.reshape(-1) for a in arrays]) for name, arrays in self._group_arrays().items()}
+        if self.cfg.safe:
+            out["lambda"] = np.array([self.lam], np.float32)
         return out
 
     def load_consensus_vectors(self, vectors: dict[str, np.ndarray]) -> None:
-        groups = self._groups()
-        for name, ps in groups.items():       # every size checked before anything is written
-            if np.size(vectors[name]) != sum(p.numel() for p in ps):
-                raise ValueError(f"{name}: vector of {np.size(vectors[name])} values for "
-                                 f"{sum(p.numel() for p in ps)} parameters")
-        with torch.no_grad():
-            for name, ps in groups.items():
-                copy_into_parameters(np.asarray(vectors[name], np.float32), ps)
-            if self.cfg.safe:
+        """Write the mixed vectors into the parameters, in place: they keep their storage, which the optimizers
+        hold. Written through numpy views (one copy per tensor, ~0.3 ms a round where torch's ``copy_`` took
+        ~1.2 ms), so torch's version counters do not move: the numpy actor is told its weights changed."""
+        groups = self._group_arrays()
+        for name, arrays in groups.items():       # every size checked before anything is written
+            size = sum(a.size for a in arrays)
+            if np.size(vectors[name]) != size:
+                raise ValueError(f"{name}: vector of {np.size(vectors[name])} values for {size} parameters")
+        for name, arrays in groups.items():
+            vec = np.asarray(vectors[name], np.float32).reshape(-1)
+            offset = 0
+            for a in arrays:
+                np.copyto(a, vec[offset:offset + a.size].reshape(a.shape))
+                offset += a.size
+        self._policy.weights_changed()
+        if self.cfg.safe:
+            with torch.no_grad():
                 self.log_lambda.fill_(math.log(max(float(vectors["lambda"][0]), 1e-8)))
 
     def model_counts(self) -> dict[str, int]:

@@ -59,6 +59,10 @@ class NumpyPolicy:
         # looked up once (the actor's modules and parameters are never replaced, only written in place)
         self._params = list(actor.parameters())
 
+    def weights_changed(self) -> None:
+        """The actor's parameters were written where torch does not see it (through numpy): copy them again."""
+        self._stamp = None
+
     def _refresh(self) -> None:
         stamp = tuple((p.data_ptr(), p._version) for p in self._params)
         if stamp == self._stamp:

@@ -295,6 +295,23 @@ def test_numpy_policy_matches_torch_actor_and_follows_updates_consensus_and_chec
     np.testing.assert_array_equal(learner.consensus_vectors()["critic_r"], critic)   # nothing half-written
 
 
+def test_consensus_vectors_follow_the_parameters_when_their_storage_moves():
+    # the learner keeps numpy views of its parameters for the round; a parameter given new storage (``.data``
+    # assigned) must be read and written there, never through a view of the storage it left
+    learner = _learner()
+    vectors = learner.consensus_vectors()
+    weight = learner.actor.mean.weight
+    weight.data = weight.data.clone() + 1.0                              # new storage, new values
+    moved = learner.consensus_vectors()["actor"]
+    assert np.abs(moved - vectors["actor"]).max() >= 1.0 - 1e-6       # read from the new storage
+    theta = np.linspace(-1.0, 1.0, moved.size).astype(np.float32)
+    learner.load_consensus_vectors({**vectors, "actor": theta})
+    np.testing.assert_array_equal(torch.cat([p.detach().reshape(-1) for p in learner.actor.parameters()]).numpy(),
+                                  theta)                               # written into the live parameters
+    obs = np.array([0.3, -1.2, 0.7], np.float32)
+    np.testing.assert_allclose(learner.act(obs, deterministic=True), _torch_mean_action(learner, obs), atol=1e-6)
+
+
 def test_numpy_policy_samples_the_squashed_gaussian_of_the_torch_actor():
     learner = _learner()
     obs = np.array([0.3, -1.2, 0.7], np.float32)
