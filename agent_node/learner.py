@@ -38,6 +38,7 @@ def soft_update(target: torch.nn.Module, source: torch.nn.Module, tau: float) ->
 class Learner:
     _groups_of: tuple | None = None   # (the networks, their consensus groups), see _groups
     _arrays_of: tuple | None = None   # (the groups, their parameters' data pointers, numpy views), see _group_arrays
+
     def __init__(self, *, agent: int, n_agents: int, obs_dim: int, act_dim: int, cfg: LearnerConfig,
                  episode_length: int, seed: int):
         self.agent, self.n_agents, self.cfg = agent, n_agents, cfg
