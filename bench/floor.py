@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
 
 from launch import spawn
@@ -63,7 +64,8 @@ def _line(child, wanted) -> str | None:
 
 
 def message_floor(exchanges: int = 3000, warmup: int = 300, timeout_s: float = 60.0) -> dict:
-    """Median round trip and CPU per exchange (each end, all its threads) of ``exchanges`` ping-pongs."""
+    """Median round trip and CPU per exchange (each end, all its threads) of ``exchanges`` ping-pongs; everything
+    within ``timeout_s``, or an error."""
     import zenoh
 
     from bench.common import ROOT, child_env
@@ -71,21 +73,34 @@ def message_floor(exchanges: int = 3000, warmup: int = 300, timeout_s: float = 6
     port = free_port()
     child = spawn.start(spawn.module_command("bench.floor", "--echo", str(port)), stdout=spawn.PIPE,
                         env=child_env(), cwd=ROOT)
+    session = None
+    # neither recv() nor reading the child's output has a timeout: past the deadline the watchdog kills the child
+    # (its output ends) and puts on our own pong key (our recv wakes), and the loops stop
+    expired = threading.Event()
+
+    def wake() -> None:
+        expired.set()
+        child.kill()
+        if session is not None:
+            session.put("floor/pong", END)
+    watchdog = threading.Timer(timeout_s, wake)
+    watchdog.start()
     try:
         if _line(child, lambda text: text == "ready") is None:
             return {"error": "the echo process did not start"}
         session = _session(port, listen=False)
         sub = session.declare_subscriber("floor/pong", zenoh.handlers.FifoChannel(1024))
         pub = session.declare_publisher("floor/ping", congestion_control=BLOCK)
-        deadline = time.monotonic() + timeout_s
         while sub.try_recv() is None:         # until the two sessions see each other's declarations
-            if time.monotonic() > deadline:
-                return {"error": "no pong within the timeout"}
+            if expired.is_set():
+                return {"error": f"no pong within {timeout_s} s"}
             pub.put(b"w" * PING_BYTES)
             time.sleep(0.05)
         for _ in range(warmup):
             pub.put(b"w" * PING_BYTES)
             sub.recv()
+            if expired.is_set():
+                return {"error": f"the warm-up took more than {timeout_s} s"}
         while sub.try_recv() is not None:     # the answers to the pings put while the link came up
             pass
         ping = b"m" * PING_BYTES
@@ -96,17 +111,22 @@ def message_floor(exchanges: int = 3000, warmup: int = 300, timeout_s: float = 6
             pub.put(ping)
             sub.recv()
             rtts.append(time.perf_counter() - t)
+            if expired.is_set():
+                break
         cpu = time.process_time() - cpu0
         pub.put(END)
         echo = json.loads(_line(child, lambda text: text.startswith("{")) or "{}")
-        if "cpu_s" not in echo:
-            return {"error": "the echo process did not report its CPU"}
-        session.close()
-        return {"exchanges": exchanges, "answered": echo["answered"], "ping_bytes": PING_BYTES, "pong_bytes": PONG_BYTES, "rtt_s": stats(rtts),
+        if expired.is_set() or "cpu_s" not in echo:
+            return {"error": f"the exchanges and the echo's report took more than {timeout_s} s"}
+        return {"exchanges": exchanges, "answered": echo["answered"], "ping_bytes": PING_BYTES,
+                "pong_bytes": PONG_BYTES, "rtt_s": stats(rtts),
                 "cpu_per_exchange_s_pinger": cpu / exchanges,
                 "cpu_per_exchange_s_echo": echo["cpu_s"] / max(echo["answered"], 1),
                 "cpu_per_exchange_s_both": (cpu + echo["cpu_s"]) / exchanges}
     finally:
+        watchdog.cancel()
+        if session is not None:
+            session.close()
         spawn.stop(child, grace_s=5.0)
 
 

@@ -16,3 +16,9 @@ def test_every_measured_ping_is_answered_once_and_timed():
     assert res["cpu_per_exchange_s_pinger"] > 0 and res["cpu_per_exchange_s_echo"] > 0
     assert res["cpu_per_exchange_s_both"] == pytest.approx(res["cpu_per_exchange_s_pinger"]
                                                            + res["cpu_per_exchange_s_echo"])
+
+
+@pytest.mark.timeout(60)
+def test_a_floor_that_cannot_finish_in_time_is_an_error_not_a_hang():
+    res = message_floor(exchanges=10**7, warmup=20, timeout_s=3.0)   # far more exchanges than 3 s allow
+    assert set(res) == {"error"} and "3.0 s" in res["error"], res
