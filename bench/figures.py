@@ -47,13 +47,14 @@ def figures(r: dict) -> dict:
         in_step = get(ip, "step_loop", "step_s")
         env_step = get(ip, "step_loop", "env_per_step_s")
         cpu_off = sw.get("cpu_learning_off") or {}
+        cpu_play = get(sw, "agent_cpu_play_per_step_s_learning_off")
         f["step"] = {"distributed_step_s": dist_step, "distributed_steps_per_s": ratio(1, dist_step),
                      # CPU per agent per step while learning is off, from /proc: everything an agent process did
                      # over those episodes (its round and ready report included), and the play phase alone
                      "cpu_per_agent_step_s": ratio(get(cpu_off, "cpu_per_episode_s_agent_mean"),
                                                    get(sw, "steps_per_episode")),
                      "cpu_per_env_step_s": ratio(get(cpu_off, "cpu_per_episode_s_env"), get(sw, "steps_per_episode")),
-                     "cpu_play_per_agent_step_s": get(sw, "agent_cpu_play_per_step_s_learning_off"),
+                     "cpu_play_per_agent_step_s": cpu_play,
                      "inprocess_step_s": in_step, "inprocess_steps_per_s": ratio(1, in_step),
                      "ratio_vs_inprocess": ratio(dist_step, in_step),
                      "env_step_s": env_step, "one_act_s": act1, "ratio_vs_env_step_plus_one_act":
@@ -62,7 +63,7 @@ def figures(r: dict) -> dict:
                      # the floor (bench/floor.py): one Zenoh exchange per agent per step costs each end hop_cpu, and
                      # the env server is one end of all N of them, one after another, before its env step
                      "floor_rtt_s": hop_rtt, "floor_cpu_per_exchange_s": hop_cpu,
-                     "cpu_play_vs_floor": ratio(get(sw, "agent_cpu_play_per_step_s_learning_off"), hop_cpu),
+                     "cpu_play_vs_floor": ratio(cpu_play, hop_cpu),
                      "floor_step_s": n * hop_cpu + env_step, "step_vs_floor": ratio(dist_step, n * hop_cpu + env_step)}
         # 2. round
         z, t, g, tm = (get(rd, m, "round_wall_s", "median") for m in ("zenoh", "tcp", "gloo", "tcp_mix"))

@@ -45,9 +45,10 @@ def _echo_main(port: int) -> None:
         payload = sample.payload.to_bytes()
         if payload == END:
             break
-        if payload[:1] == b"m" and cpu0 is None:   # the first measured ping
-            cpu0 = time.process_time()
-        answered += payload[:1] == b"m"
+        if payload[:1] == b"m":                   # a measured ping; the CPU counts from the first
+            if cpu0 is None:
+                cpu0 = time.process_time()
+            answered += 1
         pub.put(pong)
     cpu = time.process_time() - (cpu0 if cpu0 is not None else time.process_time())
     print(json.dumps({"cpu_s": cpu, "answered": answered}), flush=True)
@@ -91,19 +92,19 @@ def message_floor(exchanges: int = 3000, warmup: int = 300, timeout_s: float = 6
         session = _session(port, listen=False)
         sub = session.declare_subscriber("floor/pong", zenoh.handlers.FifoChannel(1024))
         pub = session.declare_publisher("floor/ping", congestion_control=BLOCK)
+        warm, ping = b"w" * PING_BYTES, b"m" * PING_BYTES   # only "m" pings are counted by the echo
         while sub.try_recv() is None:         # until the two sessions see each other's declarations
             if expired.is_set():
                 return {"error": f"no pong within {timeout_s} s"}
-            pub.put(b"w" * PING_BYTES)
+            pub.put(warm)
             time.sleep(0.05)
         for _ in range(warmup):
-            pub.put(b"w" * PING_BYTES)
+            pub.put(warm)
             sub.recv()
             if expired.is_set():
                 return {"error": f"the warm-up took more than {timeout_s} s"}
         while sub.try_recv() is not None:     # the answers to the pings put while the link came up
             pass
-        ping = b"m" * PING_BYTES
         rtts = []
         cpu0 = time.process_time()
         for _ in range(exchanges):
