@@ -21,6 +21,7 @@ import zenoh
 from swarm_proto.net import NetConfig
 
 log = logging.getLogger(__name__)
+DATA_QUEUE_BATCHES = 16   # the most batches Zenoh's config documentation allows one priority's queue
 
 
 def _with_port(endpoint: str, port: int) -> str:
@@ -63,6 +64,11 @@ def zenoh_config(net: NetConfig, *, is_rendezvous: bool, name: str = "", agent: 
         # only the parameter pushes go through shared memory, explicitly (agent_node/link.py): no implicit copy of
         # every message above 3 kB into a 16 MiB pool per session
         "transport/shared_memory/transport_optimization/enabled": False,
+        # room for a whole 1 MB parameter push in each link's data queue (16 batches of 64 KB; Zenoh's default is
+        # 2): a BLOCK put then returns once copied instead of waiting for the link to carry all but 128 KB. Over TCP
+        # alone (shared memory off) this took the N = 10 round from 93 to 87 ms (median of 5 and 7 runs,
+        # docs/performance.md). Batches are allocated lazily: a link that never queues a large message never has them
+        "transport/link/tx/queue/size/data": DATA_QUEUE_BATCHES,
         "connect/retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2},
         # a put or reply that blocks on a frozen peer closes that link after this long (Zenoh's default is 5 s
         # per message), so no sender waits on a paused neighbour much past the round timeout

@@ -18,6 +18,8 @@ def test_defaults_peer_mode_explicit_endpoints_no_multicast_lease():
     assert get(agent, "transport/shared_memory/enabled") is False
     assert get(agent, "connect/endpoints") == ["tcp/127.0.0.1:17001"]
     assert get(agent, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert get(agent, "transport/link/tx/queue/size/data") == 16   # a 1 MB push fits in the queue
+    assert get(agent, "transport/link/tx/queue/size/control") == 2  # the other priorities keep Zenoh's default
     server = zenoh_config(net, is_rendezvous=True)
     assert get(server, "listen/endpoints") == ["tcp/127.0.0.1:17001"]
     assert get(server, "connect/endpoints") == []
