@@ -26,6 +26,10 @@ class LearnerConfig:
     lambda_max: float = field(default=100.0, metadata={
         "help": "λ_max of the projection Γ_λ onto [0, λ_max] (eq. 8): the dual step stops there, and a neighbour's "
                 "λ outside it is rejected (reason 'range')"})
+    lambda_update: str = field(default="adam-log", metadata={
+        "help": "the dual step: adam-log (Adam on log λ at l_λ, the Table 2 setting of these runs) or projected "
+                "(Algorithm 1 line 14 as printed: λ ← Π[0, λ_max](λ + l_λ (Q̂_c - b)), a plain step on λ)",
+        "choices": ("adam-log", "projected")})
     log_alpha_init: float = field(default=T2["log_alpha_0"], metadata={"help": "initial log α_i"})
     target_entropy: float = field(default=T2["H_0"], metadata={"help": "target entropy H_0"})
     buffer_size: int = field(default=T2["B"], metadata={"help": "replay buffer size |B_i| (transitions)"})
@@ -73,6 +77,8 @@ class LearnerConfig:
             raise ValueError("need 1 <= batch_size <= buffer_size")
         if not 0 < self.lambda_max < float("inf") or math.log(self.lambda_max) < self.log_lambda_init:
             raise ValueError("need 0 < lambda_max < inf and log_lambda_init <= log(lambda_max)")
+        if self.lambda_update not in ("adam-log", "projected"):
+            raise ValueError(f"lambda_update must be adam-log or projected, not {self.lambda_update!r}")
         if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:
             raise ValueError("need 0 < gamma < 1 and 0 <= tau <= 1")
         if not (0 <= self.max_param_distance < float("inf") and 0 <= self.robust_clip < float("inf")):

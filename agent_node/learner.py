@@ -61,7 +61,8 @@ class Learner:
             self.qc_target = copy.deepcopy(self.qc)
             self.critic_c_opt = Adam(self.qc.parameters(), lr=cfg.lr_q)
             self.log_lambda = torch.tensor([cfg.log_lambda_init], requires_grad=True)
-            self.lambda_opt = Adam([self.log_lambda], lr=cfg.lr_lambda)
+            # "projected" steps λ itself (dual_step): no optimizer state
+            self.lambda_opt = Adam([self.log_lambda], lr=cfg.lr_lambda) if cfg.lambda_update == "adam-log" else None
         else:
             self.qc = self.qc_target = self.critic_c_opt = self.log_lambda = self.lambda_opt = None
         self.threshold = discounted_threshold(cfg.cost_threshold, cfg.gamma, episode_length)
@@ -147,13 +148,7 @@ class Learner:
         if self.cfg.safe:
             with torch.no_grad():
                 qc_buffer = self.qc(*now)
-            loss_d = dual_loss(self.log_lambda.exp(), qc_buffer, self.threshold)
-            self.lambda_opt.zero_grad()
-            loss_d.backward()
-            self.lambda_opt.step()
-            with torch.no_grad():   # Γ_λ's upper end (its lower end, 0, holds by the log parameterisation)
-                self.log_lambda.clamp_(max=math.log(self.cfg.lambda_max))
-            stats["loss_dual"] = loss_d.item()
+            stats["loss_dual"] = self.dual_step(qc_buffer)
             stats["qc_mean"] = qc_buffer.mean().item()
         if self.cfg.entropy:
             loss_a = temperature_loss(self.log_alpha, self._own(logp_new), self.cfg.target_entropy)
@@ -238,6 +233,25 @@ class Learner:
     def model_counts(self) -> dict[str, int]:
         """What this process holds, in Table 1's terms (a double-Q reward critic counts as one critic)."""
         return {"reward_critics": 1, "cost_critics": int(self.cfg.safe), "actors": 1}
+
+    def dual_step(self, qc_buffer: torch.Tensor) -> float:
+        """One step on λ_i from the cost critic's estimates on the batch; returns J_D (15) before the step.
+        "adam-log": Adam descends J_D in log λ, so λ moves by a factor of about exp(±l_λ) per step whatever the
+        size of the violation. "projected": λ ← Π[0, λ_max](λ - l_λ ∂J_D/∂λ) = Π(λ + l_λ (mean Q̂_c - b))."""
+        lam = self.log_lambda.exp()
+        loss_d = dual_loss(lam, qc_buffer, self.threshold)
+        if self.lambda_opt is not None:
+            self.lambda_opt.zero_grad()
+            loss_d.backward()
+            self.lambda_opt.step()
+            with torch.no_grad():   # Γ_λ's upper end (its lower end, 0, holds by the log parameterisation)
+                self.log_lambda.clamp_(max=math.log(self.cfg.lambda_max))
+        else:
+            step = float(qc_buffer.detach().mean()) - self.threshold
+            new = min(max(float(lam.detach()) + self.cfg.lr_lambda * step, 0.0), self.cfg.lambda_max)
+            with torch.no_grad():
+                self.log_lambda.fill_(math.log(new) if new > 0 else -math.inf)
+        return loss_d.item()
 
     # --- checkpoints --------------------------------------------------------------------------------------
     def state_dict(self) -> dict:

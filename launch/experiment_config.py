@@ -39,6 +39,9 @@ w                   --shaping-weight         reward-shaping weight w of r - w c 
 task_kwargs         --task-kwargs            extra task arguments, name=value,... (optional, default "")
 checkpoint_every    --checkpoint-every       checkpoint every K episodes (optional, default 50; not in
                                              the paper)
+lambda_update       --lambda-update          the dual step (optional, default adam-log: Adam on log λ,
+                                             as these runs learn λ; projected: Algorithm 1 line 14, a
+                                             projected gradient step on λ itself)
 ==================  =======================  =============================================================
 """
 from __future__ import annotations
@@ -98,10 +101,12 @@ PARAMS: tuple[Param, ...] = (
     Param("w", float, "--shaping-weight", "reward-shaping weight w (J.6, dac-er-shaped only)", 0.0),
     Param("task_kwargs", str, "--task-kwargs", "extra task arguments name=value,...", ""),
     Param("checkpoint_every", int, "--checkpoint-every", "checkpoint every K episodes", 50),
+    Param("lambda_update", str, "--lambda-update", "the dual step (adam-log, projected: Algorithm 1 line 14)",
+          "adam-log"),
 )
 BY_KEY = {p.key: p for p in PARAMS}
 TABLE2_KEYS = tuple(p.key for p in PARAMS[:14])
-CHOICES = {"graph": ("random", "all", "none"), "critic": ("gnn", "mlp")}
+CHOICES = {"graph": ("random", "all", "none"), "critic": ("gnn", "mlp"), "lambda_update": ("adam-log", "projected")}
 # Keys that may differ between a run folder and the grid asking for it: more (or fewer) episodes continue or
 # finish the same run; how often it checkpoints does not change what it learns.
 CONTINUABLE = ("M", "checkpoint_every")
@@ -230,17 +235,21 @@ def to_flags(cfg: Mapping[str, Any]) -> list[str]:
     flags = ["--task", cfg["task"]]
     for p in PARAMS:
         value = cfg[p.key]
-        if (p.key == "w" and not value) or (p.key == "task_kwargs" and not value):
+        if (p.key in ("w", "task_kwargs") and not value) or (p.key == "lambda_update" and value == p.default):
             continue   # run_swarm's defaults; it takes a non-zero shaping weight only with dac-er-shaped
         flags += [p.flag, repr(value) if isinstance(value, float) else str(value)]
     return flags
 
 
 def differences(a: Mapping[str, Any], b: Mapping[str, Any], ignore: Iterable[str] = CONTINUABLE) -> list[str]:
-    """Keys whose values differ between two resolved configs (``source`` and ``ignore`` left out)."""
+    """Keys whose values differ between two resolved configs (``source`` and ``ignore`` left out). An optional
+    key that one of them lacks (a folder made before the key existed) counts as its default."""
     skip = {"source", *ignore}
     keys = sorted((set(a) | set(b)) - skip)
-    return [k for k in keys if a.get(k) != b.get(k)]
+
+    def value(cfg: Mapping[str, Any], k: str) -> Any:
+        return cfg.get(k, BY_KEY[k].default if k in BY_KEY else None)
+    return [k for k in keys if value(a, k) != value(b, k)]
 
 
 def write_configs(out: Path) -> list[Path]:

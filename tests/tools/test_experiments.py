@@ -85,9 +85,13 @@ def test_the_flags_give_run_swarm_exactly_the_config(tmp_path):
     assert (learner.buffer_size, learner.batch_size, learner.hidden, learner.critic, learner.gradient_steps) == (
         500000, 32, 128, "gnn", 1)
     assert (topo.graph, topo.density) == ("random", 0.4)
+    assert learner.lambda_update == "adam-log" and "--lambda-update" not in to_flags(cfg)   # a default stays off
     # every key of the table reaches run_swarm as its flag
-    flags = to_flags(load_config("formation", overrides={"w": 2.0, "task_kwargs": "max_cycles=25"}))
+    flags = to_flags(load_config("formation", overrides={"w": 2.0, "task_kwargs": "max_cycles=25",
+                                                         "lambda_update": "projected"}))
     assert {p.flag for p in PARAMS} <= set(flags)
+    _, sections = parse_args([*flags, "--algo", "dac-er-shaped", "--out", str(tmp_path / "s")])
+    assert sections["learner"].lambda_update == "projected" and sections["learner"].shaping_weight == 2.0
 
 
 def test_an_unknown_key_in_a_file_is_an_error_naming_it(tmp_path):
@@ -223,6 +227,14 @@ def test_run_state_decides_new_done_resume_conflict(tmp_path):
     other = make_entry("formation", "dpdac-er", 0, tmp_path, sets=["M=30", "l_pi=1e-3"])
     state, why = run_state(other)
     assert state == "conflict" and "l_pi" in why        # another config: left alone, and said why
+    # a folder made before an optional key existed holds its default: it resumes, unless the grid asks otherwise
+    record = json.loads((e.run_dir / "experiment.json").read_text())
+    del record["config"]["lambda_update"]
+    (e.run_dir / "experiment.json").write_text(json.dumps(record))
+    assert run_state(e) == ("resume", "12/30 episodes")
+    projected = make_entry("formation", "dpdac-er", 0, tmp_path, sets=["M=30", "lambda_update=projected"])
+    state, why = run_state(projected)
+    assert state == "conflict" and "lambda_update" in why
     (e.run_dir / "config.json").unlink()
     assert run_state(e)[0] == "conflict"                 # nothing to resume from
     (e.run_dir / "experiment.json").unlink()

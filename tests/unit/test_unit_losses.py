@@ -240,6 +240,41 @@ def test_learner_lambda_falls_with_zero_costs():
     assert learner.lam < lam0 * math.exp(-0.15)
 
 
+def test_projected_dual_step_is_algorithm_1_line_14_on_lambda_itself():
+    learner = _learner(lambda_update="projected")   # l_λ = 0.01, b = 1.1561767 (formation, b̄ = 2)
+    assert learner.lambda_opt is None
+    lam0 = math.exp(0.5)                            # 1.6487213
+    # mean Q̂_c = (3 + 5) / 2 = 4: λ + 0.01 (4 - 1.1561767) = 1.6487213 + 0.0284382 = 1.6771595
+    loss = learner.dual_step(torch.tensor([[3.0], [5.0]]))
+    assert learner.lam == pytest.approx(1.6771595, abs=1e-6)
+    assert loss == pytest.approx(lam0 * (1.1561767 - 4.0), abs=1e-5)   # J_D (15) before the step
+    # a violation 10x as large moves λ 10x as far (Adam on log λ would move it by the same factor either way)
+    learner.dual_step(torch.tensor([[29.59]]))      # 0.01 (29.59 - 1.1561767) = 0.2843382
+    assert learner.lam == pytest.approx(1.6771595 + 0.2843382, abs=1e-5)
+    # projection onto [0, λ_max]: a step below 0 stops at 0, and λ comes back from 0 by the plain step
+    learner.dual_step(torch.tensor([[-1000.0]]))
+    assert learner.lam == 0.0
+    learner.dual_step(torch.tensor([[2.1561767]]))  # 0 + 0.01 * 1
+    assert learner.lam == pytest.approx(0.01, abs=1e-7)
+    learner.dual_step(torch.tensor([[1e6]]))
+    assert learner.lam == pytest.approx(learner.cfg.lambda_max)
+    # λ = 0 travels to the neighbours as 0, and a checkpoint of it loads back
+    learner.dual_step(torch.tensor([[-1e6]]))
+    assert learner.consensus_vectors()["lambda"].tolist() == [0.0]
+    again = _learner(lambda_update="projected")
+    again.load_state_dict(learner.state_dict())
+    assert again.lam == 0.0
+
+
+def test_adam_dual_step_moves_log_lambda_by_l_lambda_whatever_the_violation():
+    small, large = _learner(), _learner()
+    small.dual_step(torch.tensor([[2.0]]))          # Q̂_c - b = 0.84
+    large.dual_step(torch.tensor([[200.0]]))        # Q̂_c - b = 199
+    # Adam's first step is lr * sign: log λ = 0.5 + 0.01 for both
+    assert small.lam == pytest.approx(math.exp(0.51), rel=1e-6)
+    assert large.lam == pytest.approx(math.exp(0.51), rel=1e-6)
+
+
 def test_learner_without_safety_has_no_dual_variable():
     learner = _learner(algo="dac-er")  # --algo sets the switches: DAC-ER has no cost critic and no λ
     stats = learner.update(_batch(cost=10.0))
