@@ -44,7 +44,8 @@ class LearnerConfig:
     local_critic: bool = field(default=False, metadata={"help": "set by --algo: critics on (o_i, a_i) only"})
     checkpoint_every: int = field(default=50, metadata={"help": "write a checkpoint every K episodes (0: only at the end)"})
     checkpoint_buffer_episodes: int = field(default=200, metadata={
-        "help": "how many of the latest episodes of the replay buffer a checkpoint keeps"})
+        "help": "how many of the latest episodes of the replay buffer a finished run's checkpoint keeps (an "
+                "unfinished run's checkpoints keep all of it, beside them in checkpoints/<agent>.replay/)"})
     max_param_norm: float = field(default=1e4, metadata={
         "help": "a neighbour's parameter group with a larger norm is rejected (reason 'norm'): a failed link"})
     max_param_distance: float = field(default=0.0, metadata={

@@ -67,6 +67,7 @@ class AgentNode(EpisodePlay, ConsensusRounds):
         self.link: AgentLink | None = None
         self.learner = None
         self.replay: EpisodeReplay | None = None
+        self.segments: checkpoint.ReplaySegments | None = None   # the buffer's files beside the checkpoint
         self.shapes: dict[str, tuple] = {}
         self.last_stats: dict[str, float] = {}
         self.resumed_from = -1
@@ -159,12 +160,21 @@ class AgentNode(EpisodePlay, ConsensusRounds):
     def checkpoint_path(self) -> Path:
         return checkpoint.checkpoint_path(self.out, self.name)
 
-    def save_checkpoint(self, next_episode: int) -> None:
-        checkpoint.save(self.checkpoint_path(), {
-            "learner": self.learner.state_dict(), "next_episode": next_episode, "name": self.name,
-            "algo": self.spec.name, "counters": dict(self.counters),
-            "replay": self.replay.recent(self.cfg.checkpoint_buffer_episodes) if self.replay is not None else None,
-            "rng": self.rng.bit_generator.state})
+    def save_checkpoint(self, next_episode: int, finished: bool = False) -> None:
+        """The learner, counters and RNG. The replay buffer: while the run is unfinished, whole, by appending what
+        came since the last checkpoint to its segment files first (``replay_end`` says how far they go); once the
+        run is finished, its latest ``checkpoint_buffer_episodes`` episodes inside the checkpoint, and the
+        segments are removed after it is written."""
+        state = {"learner": self.learner.state_dict(), "next_episode": next_episode, "name": self.name,
+                 "algo": self.spec.name, "counters": dict(self.counters), "replay": None,
+                 "rng": self.rng.bit_generator.state}
+        if self.replay is not None and finished:
+            state["replay"] = self.replay.recent(self.cfg.checkpoint_buffer_episodes)
+        elif self.replay is not None:
+            state["replay_end"] = self.segments.write(self.replay)
+        checkpoint.save(self.checkpoint_path(), state)
+        if self.replay is not None and finished:
+            self.segments.remove()
 
     def load_checkpoint(self) -> None:
         """A restarted agent (same id, same run folder) continues from its last checkpoint."""
@@ -178,8 +188,14 @@ class AgentNode(EpisodePlay, ConsensusRounds):
         except Exception as exc:  # noqa: BLE001 - a bad checkpoint must not be half-loaded silently
             raise Unrecoverable(f"cannot resume from {path}: {exc}") from None
         self.counters.update(state["counters"])
-        if self.replay is not None and state.get("replay") is not None:
+        if self.replay is not None and state.get("replay") is not None:    # a finished run, extended
             self.replay.add_recent({k: v.numpy() for k, v in state["replay"].items()})
+        elif self.replay is not None and "replay_end" in state:
+            end = int(state["replay_end"])
+            loaded = self.segments.load(self.replay, end)
+            if loaded < min(end, self.replay.slots):
+                log.warning("%s: the replay segments in %s hold %d of the buffer's %d episodes", self.name,
+                            self.segments.folder, loaded, min(end, self.replay.slots))
         self.rng.bit_generator.state = state["rng"]
         self.resumed_from = int(state["next_episode"])
         log.info("%s resumed from %s (episode %d, λ %.4f, α %.4f)", self.name, path, self.resumed_from,
@@ -201,6 +217,7 @@ class AgentNode(EpisodePlay, ConsensusRounds):
             raise Unrecoverable(str(err)) from None
         if not self.spec.linear:
             self.replay = EpisodeReplay(self.cfg.buffer_size, self.run.episode_length, n, ack.obs_dim, ack.act_dim)
+            self.segments = checkpoint.ReplaySegments(self.checkpoint_path().with_suffix(".replay"))
         self.shapes["vectors"] = {k: v.shape for k, v in self.learner.consensus_vectors().items()}
         self.load_checkpoint()
         models = self.out / "models"
@@ -293,7 +310,7 @@ class AgentNode(EpisodePlay, ConsensusRounds):
                 episode += 1
                 if self.cfg.checkpoint_every and episode % self.cfg.checkpoint_every == 0:
                     self.save_checkpoint(episode)
-            self.save_checkpoint(episode)
+            self.save_checkpoint(episode, finished=True)
             self.wait_for_stop(episode)
             log.info("%s done: %d episodes, %d gradient steps, %d rounds, rejects %s, received %s, %d wake-ups",
                      self.name, self.counters["episodes"], self.counters["gradient_steps"], self.counters["rounds"],

@@ -73,7 +73,7 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     pause_at = 70   # late enough that agent 1 is back from its restart: only agent 2 is missing in the pause
     rc = run(out, "--agents", "3", "--episodes", str(episodes), "--checkpoint-every", str(every), *QUICK_TIMEOUTS,
              "--fault", "kill_agent:agent=1,at=12,restart_after=0.5",
-             "--fault", f"pause_agent:agent=2,at={pause_at},for=3",
+             "--fault", f"pause_agent:agent=2,at={pause_at},for=3", "--checkpoint-buffer-episodes", "3",
              *[f for f in FAST if f not in ("--checkpoint-every", "0")])
     assert rc == 0, launcher_log(out)
     faults = rows(out / "faults.csv")
@@ -97,6 +97,11 @@ def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_sta
     # counters continue from the checkpoint: one more episode and one more gradient step per episode played
     assert int(after[0]["episodes"]) == int(at_checkpoint["episodes"]) + 1
     assert int(after[0]["gradient_steps"]) == int(at_checkpoint["gradient_steps"]) + 1
+    # and so does the replay buffer, whole (not the 3 latest episodes a finished run's checkpoint keeps): the
+    # restarted agent's first episode adds its steps to the buffer it had at the checkpoint
+    steps = {int(r["episode"]): int(r["steps"]) for r in rows(out / "metrics.csv")}
+    assert int(after[0]["buffer"]) == int(at_checkpoint["buffer"]) + steps[int(after[0]["episode"])]
+    assert int(at_checkpoint["buffer"]) > 3 * 25
     print(f"agent 1 killed at episode {killed_at}, resumed from the checkpoint of episode {resumed}, "
           f"played again from episode {after[0]['episode']}")
     # a dead agent is noticed through liveliness: the env server stops waiting for its actions, and its round

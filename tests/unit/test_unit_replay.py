@@ -107,3 +107,69 @@ def test_add_episode_errors_and_empty_episode():
         buf.add_episode(obs[:3], act, r, c, term)  # 3 observations for 3 transitions
     buf.add_episode(obs[:1], act[:0], r[:0], c[:0], term[:0])
     assert len(buf) == 0 and buf.episodes_added == 0 and buf.next_slot == 0
+
+
+# --- the buffer kept beside an unfinished run's checkpoints (agent_node.checkpoint.ReplaySegments) -----------
+def _tags(buf: EpisodeReplay) -> list[int]:
+    """The episode tags the buffer holds, oldest first (from obs[0] = 100 * tag)."""
+    part = buf.recent(buf.slots)
+    return [int(part["obs"][k, 0, 0, 0]) // 100 for k in range(len(part["length"]))]
+
+
+def _fill(buf, segs, tags, every):
+    """Add episodes ``tags`` (lengths 1..5 in turn), writing a segment after every ``every`` of them."""
+    ends = []
+    for k, tag in enumerate(tags):
+        buf.add_episode(*_episode(tag, 1 + tag % 5))
+        if (k + 1) % every == 0:
+            ends.append(segs.write(buf))
+    return ends
+
+
+def test_segments_give_a_resumed_buffer_exactly_the_episodes_of_one_that_never_stopped(tmp_path):
+    from agent_node.checkpoint import ReplaySegments
+    buf, segs = EpisodeReplay(50, 5, N, D, A), ReplaySegments(tmp_path / "agent_0.replay")
+    assert _fill(buf, segs, range(1, 8), every=3) == [3, 6]        # a checkpoint after episodes 3 and 6
+    assert sorted(p.name for p in segs.folder.iterdir()) == ["000000000-000000003.npz", "000000003-000000006.npz"]
+    resumed, again = EpisodeReplay(50, 5, N, D, A), ReplaySegments(segs.folder)
+    # episode 7 came after the last checkpoint: a resumed agent plays it again, it is not in the files
+    assert again.load(resumed, 6) == 6
+    assert _tags(resumed) == [1, 2, 3, 4, 5, 6] and len(resumed) == 2 + 3 + 4 + 5 + 1 + 2
+    for k in ("obs", "act", "reward", "cost", "terminated", "length"):
+        np.testing.assert_array_equal(resumed.recent(6)[k], buf.recent(7)[k][:6])
+    # the next checkpoint appends from where the files stop, with the run's own episode count
+    resumed.add_episode(*_episode(7, 3))
+    assert again.write(resumed) == 7
+    assert (segs.folder / "000000006-000000007.npz").exists()
+
+
+def test_a_segment_written_after_the_last_checkpoint_is_dropped_on_resume(tmp_path):
+    from agent_node.checkpoint import ReplaySegments
+    buf, segs = EpisodeReplay(50, 5, N, D, A), ReplaySegments(tmp_path / "r")
+    _fill(buf, segs, range(1, 7), every=3)                          # files up to 6; say the checkpoint says 3
+    resumed = EpisodeReplay(50, 5, N, D, A)
+    assert ReplaySegments(segs.folder).load(resumed, 3) == 3
+    assert _tags(resumed) == [1, 2, 3]
+    assert sorted(p.name for p in segs.folder.iterdir()) == ["000000000-000000003.npz"]
+
+
+def test_a_full_buffer_keeps_only_the_segments_it_can_still_hold(tmp_path):
+    from agent_node.checkpoint import ReplaySegments
+    buf, segs = EpisodeReplay(20, 5, N, D, A), ReplaySegments(tmp_path / "r")   # 4 slots
+    assert _fill(buf, segs, range(1, 12), every=2) == [2, 4, 6, 8, 10]
+    # the buffer holds episodes 7-10 (and 11, not yet written): segments ending at or before 10 - 4 = 6 are gone
+    assert sorted(p.name for p in segs.folder.iterdir()) == ["000000006-000000008.npz", "000000008-000000010.npz"]
+    resumed = EpisodeReplay(20, 5, N, D, A)
+    assert ReplaySegments(segs.folder).load(resumed, 10) == 4
+    assert _tags(resumed) == [7, 8, 9, 10]
+    segs.remove()
+    assert not segs.folder.exists()
+
+
+def test_more_episodes_between_two_checkpoints_than_the_buffer_holds(tmp_path):
+    from agent_node.checkpoint import ReplaySegments
+    buf, segs = EpisodeReplay(15, 5, N, D, A), ReplaySegments(tmp_path / "r")   # 3 slots
+    assert _fill(buf, segs, range(1, 9), every=8) == [8]
+    assert [p.name for p in segs.folder.iterdir()] == ["000000005-000000008.npz"]
+    resumed = EpisodeReplay(15, 5, N, D, A)
+    assert ReplaySegments(segs.folder).load(resumed, 8) == 3 and _tags(resumed) == [6, 7, 8]
