@@ -265,6 +265,7 @@ class Learner:
             state["log_lambda"] = self.log_lambda.detach().clone()
         state["updates"] = self.updates
         state["torch_rng"] = self.gen.get_state()
+        state["policy_rng"] = self._policy.rng.bit_generator.state   # the actor's action noise
         return state
 
     def load_state_dict(self, state: dict) -> None:
@@ -279,3 +280,5 @@ class Learner:
         self.updates = int(state["updates"])
         if "torch_rng" in state:   # (checkpoints written before the learner had its own generator lack it)
             self.gen.set_state(state["torch_rng"])
+        if "policy_rng" in state:  # (and before the checkpoint kept the actor's noise stream)
+            self._policy.rng.bit_generator.state = state["policy_rng"]

@@ -219,13 +219,15 @@ class AgentNode(EpisodePlay, ConsensusRounds):
             self.replay = EpisodeReplay(self.cfg.buffer_size, self.run.episode_length, n, ack.obs_dim, ack.act_dim)
             self.segments = checkpoint.ReplaySegments(self.checkpoint_path().with_suffix(".replay"))
         self.shapes["vectors"] = {k: v.shape for k, v in self.learner.consensus_vectors().items()}
+        # warm up before the clock starts; before the checkpoint, so that a resumed agent's noise stream goes on
+        # exactly where it stopped
+        self.act(np.zeros((n, ack.obs_dim), np.float32))
         self.load_checkpoint()
         models = self.out / "models"
         models.mkdir(exist_ok=True)
         (models / f"{self.name}.json").write_text(json.dumps({
             "algo": self.spec.name, "acting_for": self.acting_for, **self.model_counts(),
             "consensus_parameters": {k: int(np.prod(v)) for k, v in self.shapes["vectors"].items()}}, indent=2))
-        self.act(np.zeros((n, ack.obs_dim), np.float32))  # warm up before the clock starts
         log.info("%s up (pid %d): %s, obs %d, act %d, %d consensus parameters", self.name, os.getpid(), self.spec.name,
                  ack.obs_dim, ack.act_dim, sum(int(np.prod(s)) for s in self.shapes["vectors"].values()))
 

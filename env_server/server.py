@@ -59,6 +59,8 @@ class EnvServer:
         self.act_dim = 1 if self.n_actions else int(np.prod(space.shape))
         self.rejects = RejectCounter("env")
         self.stopping = False
+        self.finishing = False     # SIGTERM in the episode loop: stop once the episode under way has ended
+        self.in_loop = False
         self.actions: dict[tuple[int, int, int], np.ndarray] = {}   # (episode, t, agent) -> action
         self.ready: dict[int, dict[int, Ready]] = {}                   # episode -> agent -> report
         self.counted: dict[int, int] = {}   # agent -> the last episode whose barrier its ready report was counted in
@@ -285,8 +287,16 @@ class EnvServer:
         return {"team_return": float(returns.mean()), "team_cost": float(costs.mean()), "steps": t + 1,
                 "missing_actions": missing}
 
+    def _on_sigterm(self, *_) -> None:
+        """In the episode loop, the first SIGTERM lets the episode under way finish (its row written, every agent
+        ready for the next one) before the stop; a second one, or one at any other time, stops at once."""
+        if self.in_loop and not self.finishing:
+            self.finishing = True
+        else:
+            self.stopping = True
+
     def serve(self) -> int:
-        signal.signal(signal.SIGTERM, lambda *_: setattr(self, "stopping", True))
+        signal.signal(signal.SIGTERM, self._on_sigterm)
         trace.start("env_server")
         out = Path(self.run.out_dir)
         out.mkdir(parents=True, exist_ok=True)
@@ -325,7 +335,10 @@ class EnvServer:
             header = read_header(metrics_path) if done else None
             with open(metrics_path, "a" if done else "w", newline="") as fh:
                 writer = csv.DictWriter(fh, fieldnames=header, extrasaction="ignore") if header else None
+                self.in_loop = True
                 for episode in range(start, self.run.episodes):
+                    if self.finishing:
+                        break
                     self.playing = sorted(reports)
                     self.next_episode = episode + 1   # what a process (re)joining now is told to be ready for
                     t0 = time.monotonic()
@@ -344,6 +357,8 @@ class EnvServer:
                     if not reports:
                         log.error("no agent reported ready after episode %d", episode)
                         return 2
+            if self.finishing:
+                log.info("stopped after episode %d, as asked", self.next_episode - 1)
             stop = encode(Control(command="stop", episode=self.next_episode), rid, "env")
             for key in (keys.agent_control(rid, "*"), keys.topology_control(rid)):
                 self.session.put(key, stop, congestion_control=BLOCK)

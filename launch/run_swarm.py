@@ -294,10 +294,10 @@ def main(argv: list[str] | None = None) -> int:
                 last_print = time.monotonic()
             time.sleep(0.1)
     except KeyboardInterrupt:
-        log.warning("interrupted: stopping every process")
+        log.warning("interrupted: stopping every process (the env server first, once its episode has ended)")
         status = 130
     finally:
-        swarm.stop()
+        swarm.stop(episode_first=status == 130)
         if monitor is not None:
             monitor.stop()
         board.close()

@@ -29,12 +29,15 @@ def module_command(module: str, *args: str) -> list[str]:
 
 
 def start(cmd: Sequence[str], *, log: IO | Path | None = None, stdout=None, env: dict | None = None,
-          cwd: str | Path | None = None, own_session: bool = False) -> subprocess.Popen:
+          cwd: str | Path | None = None, own_session: bool = False, ignore_sigint: bool = False) -> subprocess.Popen:
     """Start ``cmd`` without waiting. ``log``: an open file, or a path appended to, that takes its stdout and
     stderr; otherwise ``stdout`` (PIPE to read it, DEVNULL to drop it, with stderr following it when PIPE).
     ``own_session``: a new session and process group (signals from the terminal do not reach it), with
-    SIGINT at its default even where the caller was started with it ignored."""
+    SIGINT at its default even where the caller was started with it ignored. ``ignore_sigint``: a terminal's
+    Ctrl-C (SIGINT to the whole foreground process group) does not reach it; the caller stops it in order."""
     extra = {"start_new_session": True, "preexec_fn": _default_sigint} if own_session else {}
+    if ignore_sigint:
+        extra["preexec_fn"] = _ignore_sigint
     cwd = None if cwd is None else str(cwd)
     if isinstance(log, (str, Path)):
         with open(log, "a") as fh:
@@ -103,3 +106,7 @@ def process_pool(workers: int) -> ProcessPoolExecutor:
 
 def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)

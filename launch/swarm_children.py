@@ -63,11 +63,12 @@ class Swarm:
     def start(self, name: str, *extra: str) -> None:
         log_path = self.out / "logs" / f"{name}.log"
         cmd = [sys.executable, *self.commands[name], "--config", str(self.config), *extra]
+        # a terminal's Ctrl-C reaches the launcher only: it stops the children in order (``stop``)
         if self.watch is not None:
-            self.procs[name] = spawn.start(cmd, stdout=spawn.PIPE, env=self.env, cwd=ROOT)
+            self.procs[name] = spawn.start(cmd, stdout=spawn.PIPE, env=self.env, cwd=ROOT, ignore_sigint=True)
             self.watch.attach(name, self.procs[name].stdout, log_path)
         else:
-            self.procs[name] = spawn.start(cmd, log=log_path, env=self.env, cwd=ROOT)
+            self.procs[name] = spawn.start(cmd, log=log_path, env=self.env, cwd=ROOT, ignore_sigint=True)
         self.down.discard(name)
         pids = self.out / "pids.json"
         known = json.loads(pids.read_text()) if pids.exists() else {}
@@ -76,7 +77,21 @@ class Swarm:
     def failed(self) -> list[tuple[str, int]]:
         return [(n, p.returncode) for n, p in self.procs.items() if n not in self.down and p.poll() not in (None, 0)]
 
-    def stop(self, grace_s: float = STOP_GRACE_S) -> None:
+    def stop(self, grace_s: float = STOP_GRACE_S, episode_first: bool = False) -> None:
+        """Stop every child: SIGTERM, ``grace_s``, SIGKILL. ``episode_first`` (an interrupted run): the env server
+        first, alone, for up to ``grace_s``: it finishes the episode under way, writes its row and tells the
+        agents to stop, so that they checkpoint at that episode's end and a resumed run goes on exactly where
+        this one stopped."""
+        env = self.procs.get("env_server")
+        if episode_first and env is not None and env.poll() is None:
+            env.send_signal(signal.SIGCONT)
+            env.send_signal(signal.SIGTERM)
+            try:
+                env.wait(timeout=grace_s)
+            except spawn.TimeoutExpired:
+                log.warning("the env server did not finish its episode within %.0f s; stopping every process", grace_s)
+            except KeyboardInterrupt:   # a second Ctrl-C: no more waiting
+                pass
         spawn.stop_all(self.procs.values(), grace_s)
 
     def tail(self, name: str, lines: int = 8) -> str:

@@ -214,12 +214,11 @@ def test_an_interrupted_grid_continues_where_it_stopped_and_kept_its_finished_ru
     attempts = json.loads((second / "experiment.json").read_text())["attempts"]
     assert [a["state"] for a in attempts] == ["new", "resume"] and attempts[-1]["episodes"] == 80
     assert "resumed from" in (second / "logs" / "agent_0.log").read_text()
-    # every agent resumed with its whole replay buffer: one more 25-step episode a row, except that the episode the
-    # interruption cut short after its gradient step is in the buffer and is played again (no row for the first)
+    # every agent resumed with its whole replay buffer, at the end of the episode the interruption let finish: one
+    # more 25-step episode a row, as if it had never stopped
     for i in range(3):
         sizes = [int(r["buffer"]) for r in rows(second / f"agent_{i}.csv")]
-        grew = [b - a for a, b in zip([0, *sizes], sizes)]
-        assert set(grew) <= {25, 50} and grew.count(50) <= 1 and len(sizes) >= 80, (i, sizes)
+        assert sizes == [25 * (k + 1) for k in range(80)], (i, sizes)
     assert not (second / "checkpoints" / "agent_0.replay").exists()   # a finished run keeps its latest episodes only
     # seed 0's evaluation is reused, seed 1 evaluated once, as it finished; the summary has both
     assert (first / "evaluation.json").stat().st_mtime_ns == evaluated

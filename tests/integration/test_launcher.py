@@ -1,6 +1,6 @@
 """The launcher's contract: bad flags fail fast with one line, without supervision a dying child stops the swarm
-with a non-zero status (with it, see test_supervise.py), Ctrl-C stops every child, and no process outlives the
-run."""
+with a non-zero status (with it, see test_supervise.py), Ctrl-C stops every child, a run stopped by Ctrl-C
+resumes exactly where it stopped, and no process outlives the run."""
 from __future__ import annotations
 
 import json
@@ -71,6 +71,38 @@ def test_ctrl_c_stops_every_process(tmp_path):
         assert (out / "curves.png").exists()  # what ran is still plotted
     finally:
         ctx.__exit__(None, None, None)
+
+
+def test_a_run_stopped_by_ctrl_c_resumes_to_the_same_numbers_as_one_that_never_stopped(tmp_path):
+    """Ctrl-C as a terminal sends it (SIGINT to the launcher's whole process group) in the middle of a run, then
+    --resume: every episode's return, cost and λ, and every agent's buffer, are what the uninterrupted run has, to
+    the last bit. The env server ends the episode under way first, and the agents checkpoint at its end."""
+    flags = ["--agents", "3", "--episodes", "24", "--seed", "5", *FAST]
+    whole, cut = tmp_path / "whole", tmp_path / "cut"
+    with swarm(whole, *flags) as proc:
+        assert finish(proc) == 0, launcher_log(whole)
+    with swarm(cut, *flags) as proc:
+        deadline = time.monotonic() + 120
+        while (not (cut / "metrics.csv").exists() or len(rows(cut / "metrics.csv")) < 10) \
+                and time.monotonic() < deadline:
+            assert proc.poll() is None, launcher_log(cut)
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        assert finish(proc) == 130, launcher_log(cut)
+    stopped = len(rows(cut / "metrics.csv"))
+    assert 10 <= stopped < 24
+    logs = "".join((cut / "logs" / f"{name}.log").read_text() for name in ("env_server", "agent_0", "agent_1"))
+    assert f"stopped after episode {stopped - 1}, as asked" in logs and "Traceback" not in logs
+    assert (cut / "checkpoints" / "agent_2.replay").is_dir()     # the stop checkpoint of an unfinished run
+    with swarm(cut, "--resume", str(cut)) as proc:
+        assert finish(proc) == 0, launcher_log(cut)
+    columns = ("episode", "team_return", "team_cost", "lambda_mean", "alpha_mean", "steps", "missing_actions")
+    assert [[r[c] for c in columns] for r in rows(cut / "metrics.csv")] == \
+           [[r[c] for c in columns] for r in rows(whole / "metrics.csv")]
+    for i in range(3):
+        mine, theirs = rows(cut / f"agent_{i}.csv"), rows(whole / f"agent_{i}.csv")
+        assert [(r["episode"], r["lambda"], r["buffer"], r["loss_actor"]) for r in mine] == \
+               [(r["episode"], r["lambda"], r["buffer"], r["loss_actor"]) for r in theirs], i
 
 
 def test_an_env_server_that_fails_still_writes_its_counters(tmp_path):
