@@ -345,7 +345,10 @@ class EnvServer:
                     row = {"episode": episode, **self.play_episode(episode)}
                     t1 = time.monotonic()
                     reports = self.barrier(episode + 1, self.net.barrier_timeout_s)
-                    if self.stopping:
+                    if self.stopping or (self.finishing and set(reports) != set(self.playing)):
+                        # (asked to stop, and an agent left during the episode, e.g. SIGTERM to the whole process
+                        # group: its checkpoint is of the episode before, so the row is not written either)
+                        self.stopping = True
                         break
                     row.update(self.summary.summarise(reports, t1 - t0, time.monotonic() - t0, self.rejects.total()))
                     if writer is None:
@@ -357,7 +360,7 @@ class EnvServer:
                     if not reports:
                         log.error("no agent reported ready after episode %d", episode)
                         return 2
-            if self.finishing:
+            if self.finishing and not self.stopping:
                 log.info("stopped after episode %d, as asked", self.next_episode - 1)
             stop = encode(Control(command="stop", episode=self.next_episode), rid, "env")
             for key in (keys.agent_control(rid, "*"), keys.topology_control(rid)):
