@@ -48,7 +48,7 @@ class MonitorChild:
         if net.zenoh_config:
             cmd += ["--zenoh-config", net.zenoh_config]
         self.log_path = out / "logs" / "monitor.log"
-        self.proc = spawn.start(cmd, log=self.log_path, env=env, cwd=cwd)
+        self.proc = spawn.start(cmd, log=self.log_path, env=env, cwd=cwd, ignore_sigint=True)   # stopped by stop()
         self._told = False
 
     def check(self) -> None:
