@@ -120,7 +120,10 @@ class TeamPolicy:
                                n_agents=self.run.n_agents, obs_dim=self.obs_dim, act_dim=self.act_dim,
                                n_actions=self.n_actions, cfg=self.cfg, episode_length=self.run.episode_length, seed=0,
                                linear_cfg=self.linear_cfg)
-        learner.load_state_dict(checkpoint.to_arrays(state["learner"]) if self.spec.linear else state["learner"])
+        if self.spec.linear:
+            learner.load_state_dict(checkpoint.to_arrays(state["learner"]))
+        else:   # the sampled actions' noise is this learner's own (seeded 0), not where training left it
+            learner.load_state_dict({k: v for k, v in state["learner"].items() if k != "policy_rng"})
         self.learners[name] = learner
         self.acting_for[name] = acting_for
         self.checkpoint_episode[name] = int(state.get("next_episode", -1))
