@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from agent_node.checkpoint import ReplaySegments
 from agent_node.replay import EpisodeReplay
 
 N, D, A = 2, 3, 2
@@ -127,7 +128,6 @@ def _fill(buf, segs, tags, every):
 
 
 def test_segments_give_a_resumed_buffer_exactly_the_episodes_of_one_that_never_stopped(tmp_path):
-    from agent_node.checkpoint import ReplaySegments
     buf, segs = EpisodeReplay(50, 5, N, D, A), ReplaySegments(tmp_path / "agent_0.replay")
     assert _fill(buf, segs, range(1, 8), every=3) == [3, 6]        # a checkpoint after episodes 3 and 6
     assert sorted(p.name for p in segs.folder.iterdir()) == ["000000000-000000003.npz", "000000003-000000006.npz"]
@@ -144,7 +144,6 @@ def test_segments_give_a_resumed_buffer_exactly_the_episodes_of_one_that_never_s
 
 
 def test_a_segment_written_after_the_last_checkpoint_is_dropped_on_resume(tmp_path):
-    from agent_node.checkpoint import ReplaySegments
     buf, segs = EpisodeReplay(50, 5, N, D, A), ReplaySegments(tmp_path / "r")
     _fill(buf, segs, range(1, 7), every=3)                          # files up to 6; say the checkpoint says 3
     resumed = EpisodeReplay(50, 5, N, D, A)
@@ -154,7 +153,6 @@ def test_a_segment_written_after_the_last_checkpoint_is_dropped_on_resume(tmp_pa
 
 
 def test_a_full_buffer_keeps_only_the_segments_it_can_still_hold(tmp_path):
-    from agent_node.checkpoint import ReplaySegments
     buf, segs = EpisodeReplay(20, 5, N, D, A), ReplaySegments(tmp_path / "r")   # 4 slots
     assert _fill(buf, segs, range(1, 12), every=2) == [2, 4, 6, 8, 10]
     # the buffer holds episodes 7-10 (and 11, not yet written): segments ending at or before 10 - 4 = 6 are gone
@@ -167,7 +165,6 @@ def test_a_full_buffer_keeps_only_the_segments_it_can_still_hold(tmp_path):
 
 
 def test_more_episodes_between_two_checkpoints_than_the_buffer_holds(tmp_path):
-    from agent_node.checkpoint import ReplaySegments
     buf, segs = EpisodeReplay(15, 5, N, D, A), ReplaySegments(tmp_path / "r")   # 3 slots
     assert _fill(buf, segs, range(1, 9), every=8) == [8]
     assert [p.name for p in segs.folder.iterdir()] == ["000000005-000000008.npz"]
