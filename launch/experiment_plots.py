@@ -34,7 +34,8 @@ ALGO_COLOURS = {"dpdac-er": "C0", "masac-lag": "C1", "dpdac": "C2", "dac-er": "C
 TASK_NAMES = {"aggregation": "Aggregation", "swapping": "Swapping", "formation": "Formation",
               "formation3d": "Formation-3D", "toy": "Toy"}
 GRAPH_NAMES = {"random": "sparse", "all": "all-to-all", "none": "no communication"}
-KEY_NAMES = {"b_bar": "b̄", "w": "w", "N": "N", "density": "density", "critic": "critic"}
+KEY_NAMES = {"b_bar": "b̄", "w": "w", "N": "N", "density": "density", "critic": "critic", "l_lambda": "l_λ",
+             "log_lambda_0": "log λ₀", "lambda_update": "λ update", "gradient_steps": "gradient steps"}
 
 
 @dataclass
@@ -233,8 +234,10 @@ def plot_figure1(runs, out_png: Path, smooth_window: int | None = None) -> Path:
     algos = len({r.label for r in runs})
     tasks = len({r.task for r in runs})
     what = f"{algos} algorithm{'s' if algos != 1 else ''} on {tasks} task{'s' if tasks != 1 else ''}"
+    longest = max((len(r.metrics.get("episode", [])) for r in runs), default=0)
     return learning_curves(runs, out_png, smooth_window=smooth_window,
-                           title=f"Figure 1: learning curves of {what} (mean ± std over seeds)")
+                           title=f"Figure 1: learning curves of {what}, up to {longest:,} episodes "
+                                 f"(mean ± std over seeds)")
 
 
 def plot_communication(runs, out_png: Path, smooth_window: int | None = None) -> Path:

@@ -22,8 +22,8 @@ stored xz-compressed as ``metrics.csv.xz`` (a quarter of the size); every loader
     README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1`` and the
                     other run-folder folders by name, ``toy``): per task and algorithm the final return and final
                     cost (mean over the last 10% of the episodes each run did, then mean ± std over seeds), the
-                    threshold b̄, whether the constraint holds, and the share of the final episodes that met it
-                    on their own; ``<name>_eval`` for the folders whose runs have evaluation.json: per task
+                    threshold b̄, whether the constraint holds, the share of the final episodes that met it
+                    on their own, and λ after the last episode (mean over agents, then over seeds); ``<name>_eval`` for the folders whose runs have evaluation.json: per task
                     and algorithm the deterministic evaluation's return and cost, mean ± std over seeds, and
                     where the reports have them (``evaluate.py --sampled``) the sampled actions' return and
                     cost and the policies' entropy against H_0, pre-tanh std, |tanh(mean)| and α; the prose
@@ -47,6 +47,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 
+from agent_node.algorithms import ALGORITHMS
 from launch.common import machine
 from launch.csv_store import copy_csv_rounded, csv_exists, find_csv
 from launch.experiment.summary import evaluation_outdated
@@ -171,8 +172,17 @@ def run_rows(runs: list) -> list[dict]:
             "episodes_within": None if threshold is None else float(np.mean(
                 [tail_mean(np.asarray(r.metrics["team_cost"]) <= threshold) for r in rs])),
             "wall_h": [round(i["wall_s"] / 3600, 3) if i.get("wall_s") else None for i in infos],
+            # λ after the last episode (mean over agents); an unconstrained algorithm has no λ to report
+            "lambda_end_per_seed": lambda_end(rs),
         })
     return rows
+
+
+def lambda_end(runs: list) -> list[float] | None:
+    spec = ALGORITHMS.get(runs[0].algo)
+    if spec is None or not spec.safe or any("lambda_mean" not in r.metrics for r in runs):
+        return None
+    return [float(np.asarray(r.metrics["lambda_mean"], dtype=float)[-1]) for r in runs]
 
 
 def _row_cells(r: dict) -> tuple[str, str, str]:
@@ -185,8 +195,8 @@ def _row_cells(r: dict) -> tuple[str, str, str]:
 
 def runs_markdown(rows: list[dict]) -> str:
     lines = ["| task | algorithm | seeds | episodes | final return | final cost | b̄ | cost − b̄ | constraint holds | "
-             "seeds within b̄ | final episodes within b̄ | wall time per run (h) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "seeds within b̄ | final episodes within b̄ | λ at the end | wall time per run (h) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         done = sorted(set(r["episodes"]))
         planned = sorted({p for p in r["episodes_planned"] if p})
@@ -197,10 +207,12 @@ def runs_markdown(rows: list[dict]) -> str:
         name, threshold, within = _row_cells(r)
         share = "n/a" if r.get("episodes_within") is None else f"{100 * r['episodes_within']:.0f}%"
         margin = "n/a" if r["cost_threshold"] is None else f"{r['final_cost_mean'] - r['cost_threshold']:+.3f}"
+        lam = r.get("lambda_end_per_seed")
+        lam = "n/a" if not lam else f"{np.mean(lam):.2f} ± {np.std(lam):.2f}"
         lines.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {len(r['seeds'])} | {episodes} | "
                      f"{r['final_return_mean']:.2f} ± {r['final_return_std']:.2f} | "
                      f"{r['final_cost_mean']:.3f} ± {r['final_cost_std']:.3f} | "
-                     f"{threshold} | {margin} | {holds} | {within} | {share} | {walls} |")
+                     f"{threshold} | {margin} | {holds} | {within} | {share} | {lam} | {walls} |")
     return "\n".join(lines) + "\n"
 
 
@@ -363,7 +375,7 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
         runs = find_runs([folder])
         rows = run_rows(runs)
         if rows:
-            if folder.name == "fig1":
+            if folder.name.startswith("fig1"):    # fig1/ (5,000 episodes), fig1_20k/ (the paper's budget)
                 plot_figure1(runs, results / "fig1.png", smooth_window=smooth_window)
             else:
                 learning_curves(runs, results / f"{folder.name}.png", smooth_window=smooth_window,

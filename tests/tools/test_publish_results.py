@@ -25,7 +25,8 @@ def fake_run(grid: Path, task: str, algo: str, seed: int, episodes: int, ret_off
         w = csv.writer(f)
         w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean", "loss_actor_mean"])
         for e in range(episodes):
-            w.writerow([e, e + ret_offset, cost, 0.5, 1.6487212181091309, "" if e == 0 else -1.25e-05])
+            lam = 2.0 + seed if e == episodes - 1 else 1.6487212181091309     # λ at the end: 2 + seed
+            w.writerow([e, e + ret_offset, cost, 0.5, lam, "" if e == 0 else -1.25e-05])
     (d / "config.json").write_text(json.dumps({"run": {"task": task, "seed": seed}}))
     (d / "experiment.json").write_text(json.dumps({
         "task": task, "algo": algo, "seed": seed, "label": algo, "overrides": {},
@@ -101,7 +102,8 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert er["episodes_within"] == pytest.approx(0.5)   # seed 0 (cost 1.5) always within 2, seed 1 (2.5) never
     dac = by_algo["dac-er"]
     assert dac["episodes"] == [10] and dac["final_return_mean"] == pytest.approx(4.0)   # episode 9 - 5
-    assert dac["holds"] is False and dac["wall_h"] == [1.0]
+    assert dac["holds"] is False and dac["wall_h"] == [1.0] and dac["lambda_end_per_seed"] is None   # no λ
+    assert er["lambda_end_per_seed"] == [2.0, 3.0]
     # evaluation means: seed 0 return -11, cost 0.5; seed 1 return -14, cost 4.5; b̄ = 2
     (ev,) = summary["fig1_eval"]
     assert ev["algo"] == "dpdac-er" and ev["seeds"] == [0, 1] and ev["eval_episodes"] == [2]
@@ -119,8 +121,8 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert toy["unconstrained"]["holds"] is False
     text = (results / "README.md").read_text()
     assert text.startswith("# Our results\n\nprose\n") and "more prose" in text and "\nold\n" not in text
-    assert "| Formation | DPDAC-ER | 2 | 20 | 19.00 ± 0.50 | 2.000 ± 0.500 | 2 | +0.000 | yes | 1/2 | 50% | 1.00, 1.00 |" in text
-    assert "| Formation | DAC-ER | 1 | 10 of 20 | 4.00 ± 0.00 | 4.000 ± 0.000 | 2 | +2.000 | **no** | 0/1 | 0% | 1.00 |" in text
+    assert "| Formation | DPDAC-ER | 2 | 20 | 19.00 ± 0.50 | 2.000 ± 0.500 | 2 | +0.000 | yes | 1/2 | 50% | 2.50 ± 0.50 | 1.00, 1.00 |" in text
+    assert "| Formation | DAC-ER | 1 | 10 of 20 | 4.00 ± 0.00 | 4.000 ± 0.000 | 2 | +2.000 | **no** | 0/1 | 0% | n/a | 1.00 |" in text
     assert "<!-- generated:toy -->" in text
     assert ("| Formation | DPDAC-ER | 2 | 2 | -12.50 ± 1.50 | 2.500 ± 2.000 | 2 | 1/2 | -11.0, -14.0 | 0.50, 4.50 |"
             in text.split("<!-- generated:fig1_eval -->")[1])
