@@ -236,8 +236,7 @@ def plot_figure1(runs, out_png: Path, smooth_window: int | None = None) -> Path:
     what = f"{algos} algorithm{'s' if algos != 1 else ''} on {tasks} task{'s' if tasks != 1 else ''}"
     longest = max((len(r.metrics.get("episode", [])) for r in runs), default=0)
     return learning_curves(runs, out_png, smooth_window=smooth_window,
-                           title=f"Figure 1: learning curves of {what}, up to {longest:,} episodes "
-                                 f"(mean ± std over seeds)")
+                           title=f"Figure 1: learning curves of {what}, {longest:,} episodes")
 
 
 def plot_communication(runs, out_png: Path, smooth_window: int | None = None) -> Path:

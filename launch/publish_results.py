@@ -376,7 +376,7 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
         rows = run_rows(runs)
         if rows:
             if folder.name.startswith("fig1"):    # fig1/ (5,000 episodes), fig1_20k/ (the paper's budget)
-                plot_figure1(runs, results / "fig1.png", smooth_window=smooth_window)
+                plot_figure1(runs, results / f"{folder.name}.png", smooth_window=smooth_window)
             else:
                 learning_curves(runs, results / f"{folder.name}.png", smooth_window=smooth_window,
                                 title=f"results/{folder.name} (mean ± std over seeds)")

@@ -90,6 +90,7 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert second == ["1", "1", "1.5", "0.5", "1.648721", "-1.25e-05"]
     info = json.loads((copied / "run_info.json").read_text())
     assert info["episodes_done"] == 20 and info["wall_s"] == 3600.0 and info["episode_s_sum"] == 10.0
+    collect([grid / "formation" / "dac-er"], results / "fig1_20k", say=lambda *_: None)   # a second figure folder
     shutil.rmtree(grid)                                  # the report needs nothing but results/
     (results / "README.md").write_text("# Our results\n\nprose\n\n<!-- generated:fig1 -->\nold\n<!-- end:fig1 -->\n"
                                        "\nmore prose\n")
@@ -128,8 +129,9 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
             in text.split("<!-- generated:fig1_eval -->")[1])
     assert ("| Formation | DPDAC-ER | 2 (1 sampled) | -8.00 ± 0.00 | 3.000 ± 0.000 | 2 | 1.50 ± 0.50 | -2 | "
             "0.75 ± 0.25 | 0.25 ± 0.00 | 0.500 ± 0.000 |" in text.split("<!-- generated:fig1_eval -->")[1]), text
-    for png in ("fig1.png", "fig3.png"):
+    for png in ("fig1.png", "fig1_20k.png", "fig3.png"):   # each fig1* folder its own plot
         assert (results / png).stat().st_size > 20_000
+    assert [r["algo"] for r in summary["fig1_20k"]] == ["dac-er"] and len(summary["fig1"]) == 2
     assert report(results, say=lambda *_: None) == summary and (results / "README.md").read_text() == text
 
 
