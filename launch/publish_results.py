@@ -24,8 +24,9 @@ stored xz-compressed as ``metrics.csv.xz`` (a quarter of the size); every loader
                     cost (mean over the last 10% of the episodes each run did, then mean ± std over seeds), the
                     threshold b̄, whether the constraint holds, the share of the final episodes that met it
                     on their own, and λ after the last episode (mean over agents, then over seeds);
-                    ``<name>_eval`` for the folders whose runs have evaluation.json: per task and algorithm the deterministic evaluation's return and cost, mean ± std over seeds, and
-                    where the reports have them (``evaluate.py --sampled``) the sampled actions' return and
+                    ``<name>_eval`` for the folders whose runs have evaluation.json: per task and algorithm
+                    the deterministic evaluation's return and cost, mean ± std over seeds, and where the
+                    reports have them (``evaluate.py --sampled``) the sampled actions' return and
                     cost and the policies' entropy against H_0, pre-tanh std, |tanh(mean)| and α; the prose
                     around the blocks is left as it is
 
