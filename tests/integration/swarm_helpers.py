@@ -17,6 +17,10 @@ LAUNCHER = ROOT / "launch" / "run_swarm.py"
 FAST = ["--batch-size", "25", "--buffer-size", "5000", "--hidden", "32", "--checkpoint-every", "0"]
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @contextmanager
 def swarm(out: Path, *args: str, timeout_s: float = 240.0, cwd: Path | None = None):
     """Start run_swarm in its own process group (in ``cwd``, default the repository root, which a relative
@@ -24,7 +28,10 @@ def swarm(out: Path, *args: str, timeout_s: float = 240.0, cwd: Path | None = No
     cmd = [sys.executable, str(LAUNCHER), "--out", str(out), "--quiet", *args]
     where = Path(cwd) if cwd is not None else ROOT
     log = open((where / out).parent / f"{Path(out).name}.launcher.log", "w")
-    proc = subprocess.Popen(cmd, cwd=str(where), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    # SIGINT at its default, as a terminal starts a program: pytest run in the background of a script inherits
+    # SIGINT ignored, and the Ctrl-C tests would then see a launcher that never hears its Ctrl-C
+    proc = subprocess.Popen(cmd, cwd=str(where), stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                            preexec_fn=_default_sigint)
     proc.deadline = time.monotonic() + timeout_s
     try:
         yield proc
