@@ -9,11 +9,12 @@ the whole buffer. A finished run's checkpoint keeps only the latest episodes, in
 """
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from swarm_proto.config import write_atomic
 
 
 class CheckpointError(Exception):
@@ -27,7 +28,7 @@ def checkpoint_path(run_dir: Path, name: str) -> Path:
 def save(path: Path, state: dict) -> None:
     """Write ``state`` (numpy arrays become tensors) so that a reader sees the old file or the new one, whole."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, lambda fh: torch.save(to_tensors(state), fh))
+    write_atomic(path, lambda fh: torch.save(to_tensors(state), fh))
 
 
 def load(path: Path, *, name: str, algo: str) -> dict:
@@ -42,15 +43,6 @@ def load(path: Path, *, name: str, algo: str) -> dict:
         got = (state.get("name"), state.get("algo")) if isinstance(state, dict) else (None, None)
         raise CheckpointError(f"{path} is the checkpoint of {got[0]} ({got[1]}), expected {name} ({algo})")
     return state
-
-
-def _write_atomic(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        write(fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
 
 
 class ReplaySegments:
@@ -83,7 +75,7 @@ class ReplaySegments:
         if new > 0:
             self.folder.mkdir(parents=True, exist_ok=True)
             part = replay.recent(new)
-            _write_atomic(self.folder / f"{end - new:09d}-{end:09d}.npz", lambda fh: np.savez(fh, **part))
+            write_atomic(self.folder / f"{end - new:09d}-{end:09d}.npz", lambda fh: np.savez(fh, **part))
         self.saved = end
         for a, b, p in self._segments():
             if b <= end - replay.slots:

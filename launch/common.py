@@ -11,6 +11,8 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
+from swarm_proto.config import write_atomic
+
 
 def one_thread() -> None:
     """Compute on one thread, as every system process does."""
@@ -50,9 +52,8 @@ def write_json(path: Path, obj, *, sort_keys: bool = False) -> None:
     numpy values become numbers and lists, anything else unknown its ``str``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=sort_keys, default=_default) + "\n")
-    os.replace(tmp, path)
+    text = json.dumps(obj, indent=2, sort_keys=sort_keys, default=_default) + "\n"
+    write_atomic(path, lambda fh: fh.write(text.encode()))
 
 
 def _default(obj):

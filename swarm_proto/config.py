@@ -106,15 +106,23 @@ def build(cls: type[T], values: dict[str, Any], where: str = "") -> T:
     return obj
 
 
-def write_config(path: Path, sections: dict[str, Any]) -> None:
-    """Atomically write ``{section: dataclass}`` as JSON."""
-    data = {name: dataclasses.asdict(obj) for name, obj in sections.items()}
+def write_atomic(path: Path, write: typing.Callable[[typing.BinaryIO], Any]) -> None:
+    """Call ``write(fh)`` on ``<path>.tmp`` (binary), fsync it and rename it over ``path``: a reader, or a process
+    killed halfway, sees the old file or the new one, whole, never a part. Shared by config.json, the agents'
+    checkpoints and the launch tools' JSON files."""
     tmp = Path(f"{path}.tmp")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2, sort_keys=True)
+    with open(tmp, "wb") as fh:
+        write(fh)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def write_config(path: Path, sections: dict[str, Any]) -> None:
+    """Atomically write ``{section: dataclass}`` as JSON."""
+    data = {name: dataclasses.asdict(obj) for name, obj in sections.items()}
+    text = json.dumps(data, indent=2, sort_keys=True)
+    write_atomic(path, lambda fh: fh.write(text.encode()))
 
 
 def read_section(path: Path, section: str, cls: type[T]) -> T:
