@@ -81,9 +81,11 @@ def test_malformed_messages_are_counted_and_the_run_goes_on(tmp_path):
             session.put(push_key, encode(Params(0, {"actor": np.zeros(4, np.float32)}), rid, 1))        # stale
             # push future rounds' parameters to agent 0 in the name of a non-neighbour (at most 3 per name, so
             # that they fit in what agent 0 keeps for rounds not begun yet)
+            # (from rounds well past the one the swarm is in now, read again here: the puts above take time, and
+            # a probe for a round already begun is counted as stale instead)
             probes = 0
             per_name = {1: 0, 2: 0}
-            for k in range(done_rounds + 10, EPISODES - 5):
+            for k in range(wait_rows(out / "metrics.csv", 1, proc) + 10, EPISODES - 5):
                 adj = sample_graph(3, k, seed, "random", 0.4)
                 outsiders = [j for j in (1, 2) if not adj[0, j] and per_name[j] < 3]
                 if outsiders:
