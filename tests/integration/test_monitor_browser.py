@@ -37,6 +37,10 @@ def browser():
     return webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
 
 
+def last_round_reported(graph: dict | None, k: int) -> bool:
+    return graph is not None and graph["round"] == k and all(n["reported"] for n in graph["nodes"])
+
+
 def wait_js(driver, script: str, done, timeout_s: float, what: str):
     deadline = time.monotonic() + timeout_s
     while True:
@@ -61,7 +65,9 @@ def test_the_page_in_a_headless_browser_shows_the_graph_and_one_point_per_episod
                    "--run-id", run_id, "--rendezvous", rendezvous, "--graph", "all",
                    "--link-failure-rate", str(FAILURE_RATE), timeout_s=180) as proc:
             assert finish(proc) == 0
-        state = wait_state(base, lambda s: env_points(s) == EPISODES, None, 10, "every episode on the monitor")
+        k = EPISODES - 1   # the last round; its links are drawn once every agent's report of it is in
+        state = wait_state(base, lambda s: env_points(s) == EPISODES and last_round_reported(s.get("graph"), k), None, 10,
+                           "every episode and every agent's report of the last round on the monitor")
         rows = [by_episode(out / f"agent_{i}.csv")[EPISODES - 1] for i in range(N)]
         driver = browser()
         try:
@@ -72,6 +78,9 @@ def test_the_page_in_a_headless_browser_shows_the_graph_and_one_point_per_episod
             wait_js(driver, "return window.monitor && window.monitor.state.series.env"
                             " ? window.monitor.state.series.env.episode.length : -1",
                     lambda v: v == EPISODES, 30, "episodes on the page")
+            wait_js(driver, "const g = window.monitor.state.graph; return g ? [g.round, g.nodes.every(n => n.reported),"
+                            " document.getElementById('round').textContent] : null",
+                    lambda v: v == [k, True, str(k)], 30, "the last round's graph on the page")
             assert driver.execute_script("return typeof uPlot") == "function"   # the vendored chart library ran
             resources = driver.execute_script("return performance.getEntriesByType('resource').map(e => e.name)")
             assert resources and all(r.startswith(base + "/") for r in resources), resources
@@ -88,7 +97,6 @@ def test_the_page_in_a_headless_browser_shows_the_graph_and_one_point_per_episod
             links = driver.execute_script(
                 "return [...document.querySelectorAll('#graph line.link')].map(l => [+l.dataset.source,"
                 " +l.dataset.target, l.dataset.status, +l.dataset.weight])")
-            k = EPISODES - 1
             after, before = sample_graph(N, k, SEED, "all", 0.4, FAILURE_RATE), sample_graph(N, k, SEED, "all", 0.4)
             logged = {(i, j) for i in range(N) for j in id_list(rows[i]["neighbours"]) if i < j}
             assert {(i, j) for i, j, s, _ in links if s != "injected"} == logged == \
