@@ -106,6 +106,7 @@ class ParameterExchange:
         self._send_params, self._send_verdict, self._dropped = send_params, send_verdict, dropped_in_transport
         # a neighbour known to be gone is a failed link at once (it mixes nothing this round either)
         self.pending = {j for j in self.neighbours if j in alive}
+        self.alive = alive   # the link's live set, kept current by liveliness: a dead neighbour's verdict never comes
         self.received: dict[int, dict[str, np.ndarray]] = {}
         self.verdicts: dict[int, bool] = {}
         self.told: set[int] = set()
@@ -146,7 +147,8 @@ class ParameterExchange:
             self.pending.discard(sender)   # it gave up on our link: stop waiting for it
 
     def gone(self, j: int) -> None:
-        """Neighbour ``j``'s liveliness token went away."""
+        """Neighbour ``j``'s liveliness token went away (the link has taken it out of ``alive``): stop waiting for
+        its parameters, and for its verdict if they came; an unconfirmed link is dropped at ``finish``."""
         self.pending.discard(j)
 
     def _tell(self, j: int, got: bool) -> None:
@@ -159,7 +161,7 @@ class ParameterExchange:
         return not self.pending and self.verdicts_in()
 
     def verdicts_in(self) -> bool:
-        return not self.symmetric or all(j in self.verdicts for j in self.received)
+        return not self.symmetric or all(j in self.verdicts or j not in self.alive for j in self.received)
 
     def give_up(self) -> None:
         """The round timeout passed: tell each neighbour we did not hear from that its link failed."""

@@ -146,6 +146,25 @@ def test_a_dead_neighbour_is_not_waited_for_and_gets_nothing():
     assert e.pending == set() and e.arrived()
 
 
+def test_a_neighbour_that_dies_after_its_push_is_not_waited_for_its_verdict():
+    # agent 1 pushed its round-5 parameters and was killed before saying whether it got ours: its verdict will
+    # never come, so the round ends when its liveliness goes, not after round timeout + verdict grace
+    wa, wb = Wire(), Wire()
+    alive = {0, 1}
+    a = exchange(0, [1], {1: 0.5}, 0.5, 2.0, wa, alive=alive)
+    b = exchange(1, [0], {0: 0.5}, 0.5, 4.0, wb)
+    a.start(), b.start()
+    a.offer(1, decode(wb.pushes[0][1], Params, "r", 1))
+    assert wa.verdicts == [(1, 5, True)] and not a.arrived()   # alive: its verdict is still to come
+    alive.discard(1)   # what AgentLink does when the token goes, before it calls gone()
+    a.gone(1)
+    assert a.arrived() and a.verdicts_in()
+    mixed, report = a.finish()
+    # unconfirmed, the link is dropped as for any peer that never said: the dead agent mixes nothing either
+    assert mixed["actor"][0] == 2.0 and report.self_weight == 1.0
+    assert report.dropped_by_peer == 1 and report.arrived == [1] and report.missing == [1]
+
+
 def test_pushes_from_outsiders_and_repeats_are_rejected():
     w = Wire()
     e = exchange(0, [1], {1: 0.5}, 0.5, 1.0, w)
