@@ -62,7 +62,6 @@ import functools
 import math
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from swarm_tasks import rendering
 from swarm_tasks.geometry import close_neighbour_counts, nearest_offsets
@@ -114,6 +113,9 @@ def _norms(x: np.ndarray, axis: int) -> np.ndarray:
 
 def matched_distance(positions_ND: np.ndarray, targets_ND: np.ndarray) -> float:
     """Sum of agent-to-target distances under the optimal (Hungarian) one-to-one matching."""
+    # imported here, not at the top: scipy.optimize takes ~0.7 s to import, and every process that imports
+    # swarm_tasks (each env server, whatever its task) would pay it; after the first call this is a dict lookup
+    from scipy.optimize import linear_sum_assignment
     distances_NN = _norms(positions_ND[:, None, :] - targets_ND[None, :, :], axis=-1)
     rows, cols = linear_sum_assignment(distances_NN)
     return float(distances_NN[rows, cols].sum())
