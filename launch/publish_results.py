@@ -28,7 +28,9 @@ stored xz-compressed as ``metrics.csv.xz`` (a quarter of the size); every loader
                     the deterministic evaluation's return and cost, mean ± std over seeds, and where the
                     reports have them (``evaluate.py --sampled``) the sampled actions' return and
                     cost and the policies' entropy against H_0, pre-tanh std, |tanh(mean)| and α; the prose
-                    around the blocks is left as it is
+                    around the blocks is left as it is; ``<name>_spans``, where the README has its marker:
+                    per run the mean cost and return over each tenth of its episodes, its lowest 200-episode
+                    mean cost and where that began, and log λ's rate per episode in units of l_λ
 
     python -m launch.publish_results report results
 
@@ -186,9 +188,14 @@ def lambda_end(runs: list) -> list[float] | None:
     return [float(np.asarray(r.metrics["lambda_mean"], dtype=float)[-1]) for r in runs]
 
 
+def display_name(r: dict) -> str:
+    """The algorithm's name as the paper writes it, with the variant's settings after it."""
+    return ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
+
+
 def _row_cells(r: dict) -> tuple[str, str, str]:
     """The cells every table shares: the algorithm's display name, b̄, and the seeds within b̄."""
-    name = ALGO_NAMES.get(r["algo"], r["algo"]) + r["label"][len(r["algo"]):]
+    name = display_name(r)
     threshold = "n/a" if r["cost_threshold"] is None else format(r["cost_threshold"], "g")
     within = "n/a" if r["seeds_within"] is None else f"{r['seeds_within']}/{len(r['seeds'])}"
     return name, threshold, within
@@ -308,6 +315,72 @@ def eval_markdown(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+SPANS = 10          # the spans table: each run's episodes in tenths
+LOW_WINDOW = 200    # and the lowest mean cost over this many consecutive episodes (at most a tenth of the run)
+LAMBDA_FROM = 500   # log λ's rate is measured from this episode (at most a tenth of the run) to the last
+
+
+def span_rows(runs: list) -> list[dict]:
+    """Per run: the mean cost and return over each tenth of its episodes, the lowest moving mean of its cost over
+    ``window`` episodes and the episode that window starts at, and how fast log λ moved, per episode, from
+    episode ``LAMBDA_FROM`` to the last (in units of the run's l_λ where it had one)."""
+    rows = []
+    for r in sorted(runs, key=lambda r: (_group_order((r.task, r.label)), r.seed)):
+        n = len(r.metrics.get("episode", []))
+        if n < SPANS:
+            continue
+        cost = np.asarray(r.metrics["team_cost"], dtype=float)
+        ret = np.asarray(r.metrics["team_return"], dtype=float)
+        edges = [round(k * n / SPANS) for k in range(SPANS + 1)]
+        window = min(LOW_WINDOW, n // SPANS)
+        sums = np.concatenate([[0.0], np.cumsum(cost)])
+        moving = (sums[window:] - sums[:-window]) / window   # moving[s]: the mean of episodes s .. s + window - 1
+        low = int(np.argmin(moving))
+        row = {"task": r.task, "label": r.label, "algo": r.algo, "seed": r.seed, "episodes": n, "edges": edges,
+               "cost": [float(cost[a:b].mean()) for a, b in zip(edges, edges[1:])],
+               "return": [float(ret[a:b].mean()) for a, b in zip(edges, edges[1:])],
+               "low_window": window, "low_cost": float(moving[low]), "low_from": low,
+               "log_lambda_rate": None, "l_lambda": None}
+        spec = ALGORITHMS.get(r.algo)
+        if spec is not None and spec.safe and "lambda_mean" in r.metrics:
+            lam = np.asarray(r.metrics["lambda_mean"], dtype=float)
+            start = min(LAMBDA_FROM, n // SPANS)
+            row["log_lambda_rate"] = float((np.log(lam[-1]) - np.log(lam[start])) / (n - 1 - start))
+            exp = r.path / "experiment.json"
+            l_lambda = json.loads(exp.read_text())["config"].get("l_lambda") if exp.exists() else None
+            row["l_lambda"] = float(l_lambda) if l_lambda else None
+        rows.append(row)
+    return rows
+
+
+def spans_markdown(rows: list[dict]) -> str:
+    """One table per run length: a cost line and a return line per run."""
+    out = []
+    for n in sorted({r["episodes"] for r in rows}, reverse=True):
+        group = [r for r in rows if r["episodes"] == n]
+        edges, window = group[0]["edges"], group[0]["low_window"]
+        spans = [f"{a:,}-{b - 1:,}" for a, b in zip(edges, edges[1:])]
+        out += [f"Mean per tenth of the run ({n:,} episodes), the lowest mean cost over {window} consecutive "
+                f"episodes, and the rate of log λ per episode from episode {min(LAMBDA_FROM, n // SPANS):,} on.", "",
+                "| task | algorithm | seed | | " + " | ".join(spans) + f" | lowest {window}-episode cost | log λ per episode |",
+                "|---|---|---|---|" + "---|" * len(spans) + "---|---|"]
+        for r in group:
+            name = display_name(r)
+            rate = r["log_lambda_rate"]
+            if rate is None:
+                rate = "n/a"
+            elif r["l_lambda"]:
+                rate = f"{rate / r['l_lambda']:.2f} l_λ"
+            else:
+                rate = f"{rate:.2e}"
+            out.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {r['seed']} | cost | "
+                       + " | ".join(f"{c:.3f}" for c in r["cost"])
+                       + f" | {r['low_cost']:.3f} (from episode {r['low_from']:,}) | {rate} |")
+            out.append("| | | | return | " + " | ".join(f"{v:.1f}" for v in r["return"]) + " | | |")
+        out.append("")
+    return "\n".join(out)
+
+
 def load_toy(folder: Path) -> tuple[dict, dict[str, list[dict]]]:
     from launch.toy_study import COLUMNS
     summary = json.loads((folder / "summary.json").read_text())
@@ -383,6 +456,10 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
                                 title=f"results/{folder.name} (mean ± std over seeds)")
             summary[folder.name] = rows
             text = replace_block(text, folder.name, runs_markdown(rows))
+            if f"<!-- generated:{folder.name}_spans -->" in text:   # asked for by its marker in the README
+                spans = span_rows(runs)
+                summary[f"{folder.name}_spans"] = spans
+                text = replace_block(text, f"{folder.name}_spans", spans_markdown(spans))
             evals = eval_rows(runs)
             if evals:
                 summary[f"{folder.name}_eval"] = evals
