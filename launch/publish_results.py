@@ -181,9 +181,14 @@ def run_rows(runs: list) -> list[dict]:
     return rows
 
 
+def learns_lambda(run) -> bool:
+    """A constrained algorithm's run with its λ logged (an unconstrained one has no λ to report)."""
+    spec = ALGORITHMS.get(run.algo)
+    return spec is not None and spec.safe and "lambda_mean" in run.metrics
+
+
 def lambda_end(runs: list) -> list[float] | None:
-    spec = ALGORITHMS.get(runs[0].algo)
-    if spec is None or not spec.safe or any("lambda_mean" not in r.metrics for r in runs):
+    if not all(learns_lambda(r) for r in runs):
         return None
     return [float(np.asarray(r.metrics["lambda_mean"], dtype=float)[-1]) for r in runs]
 
@@ -340,11 +345,10 @@ def span_rows(runs: list) -> list[dict]:
                "cost": [float(cost[a:b].mean()) for a, b in zip(edges, edges[1:])],
                "return": [float(ret[a:b].mean()) for a, b in zip(edges, edges[1:])],
                "low_window": window, "low_cost": float(moving[low]), "low_from": low,
-               "log_lambda_rate": None, "l_lambda": None}
-        spec = ALGORITHMS.get(r.algo)
-        if spec is not None and spec.safe and "lambda_mean" in r.metrics:
+               "lambda_from": min(LAMBDA_FROM, n // SPANS), "log_lambda_rate": None, "l_lambda": None}
+        if learns_lambda(r):
             lam = np.asarray(r.metrics["lambda_mean"], dtype=float)
-            start = min(LAMBDA_FROM, n // SPANS)
+            start = row["lambda_from"]
             row["log_lambda_rate"] = float((np.log(lam[-1]) - np.log(lam[start])) / (n - 1 - start))
             exp = r.path / "experiment.json"
             l_lambda = json.loads(exp.read_text())["config"].get("l_lambda") if exp.exists() else None
@@ -361,7 +365,7 @@ def spans_markdown(rows: list[dict]) -> str:
         edges, window = group[0]["edges"], group[0]["low_window"]
         spans = [f"{a:,}-{b - 1:,}" for a, b in zip(edges, edges[1:])]
         out += [f"Mean per tenth of the run ({n:,} episodes), the lowest mean cost over {window} consecutive "
-                f"episodes, and the rate of log λ per episode from episode {min(LAMBDA_FROM, n // SPANS):,} on.", "",
+                f"episodes, and the rate of log λ per episode from episode {group[0]['lambda_from']:,} on.", "",
                 "| task | algorithm | seed | | " + " | ".join(spans) + f" | lowest {window}-episode cost | log λ per episode |",
                 "|---|---|---|---|" + "---|" * len(spans) + "---|---|"]
         for r in group:
