@@ -200,3 +200,21 @@ def test_the_spans_table_of_a_folder_whose_readme_asks_for_it(tmp_path):
             "3.000 | 3.000 | 1.000 (from episode 24) | 2.00 l_λ |") in text
     assert "| | | | return | 1.5 | 5.5 | 9.5 |" in text
     assert "generated:fig1_spans" not in text
+
+
+def test_runs_of_several_tasks_get_a_table_per_task(tmp_path):
+    grid = tmp_path / "runs"
+    fake_run(grid, "formation", "dpdac-er", 0, 10, 0.0, 3.0)
+    fake_run(grid, "aggregation", "masac-lag", 0, 10, 0.0, 1.0)
+    fake_run(grid, "aggregation", "dpdac-er", 0, 10, 0.0, 1.0)
+    collect([grid], tmp_path / "results" / "fig1", say=lambda *_: None)
+    report(tmp_path / "results", say=lambda *_: None)
+    block = (tmp_path / "results" / "README.md").read_text().split("<!-- generated:fig1 -->\n")[1].split("<!--")[0]
+    header = "| task | algorithm | seeds | episodes | final return |"
+    agg, form = block.split("**Formation**\n\n")
+    assert agg.startswith("**Aggregation**\n\n" + header) and form.startswith(header)
+    assert block.count(header) == 2
+    # the paper's order of algorithms within a task; final cost 1 and 3 against b̄ = 2
+    assert [line.split(" | ")[1] for line in agg.splitlines() if line.startswith("| Aggregation")] == \
+        ["DPDAC-ER", "MASAC-Lag"]
+    assert "| Formation | DPDAC-ER | 1 | 10 | 9.00 ± 0.00 | 3.000 ± 0.000 | 2 | +1.000 | **no** |" in form
