@@ -206,18 +206,15 @@ def _row_cells(r: dict) -> tuple[str, str, str]:
     return name, threshold, within
 
 
-RUNS_HEADER = ["| task | algorithm | seeds | episodes | final return | final cost | b̄ | cost − b̄ | constraint holds | "
-               "seeds within b̄ | final episodes within b̄ | λ at the end | wall time per run (h) |",
-               "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-
-
 def runs_markdown(rows: list[dict]) -> str:
     """The runs table; one table per task, each under the task's name, when the rows span several tasks."""
     tasks = list(dict.fromkeys(r["task"] for r in rows))     # in the rows' order (``_group_order``)
     if len(tasks) > 1:
         return "\n".join(f"**{TASK_NAMES.get(t, t)}**\n\n" + runs_markdown([r for r in rows if r["task"] == t])
                          for t in tasks)
-    lines = list(RUNS_HEADER)
+    lines = ["| task | algorithm | seeds | episodes | final return | final cost | b̄ | cost − b̄ | constraint holds | "
+             "seeds within b̄ | final episodes within b̄ | λ at the end | wall time per run (h) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         done = sorted(set(r["episodes"]))
         planned = sorted({p for p in r["episodes_planned"] if p})
