@@ -8,7 +8,9 @@ run_swarm.log, the machine) and, where the grid evaluated the run, ``evaluation.
 evaluation of launch/evaluate.py). Checkpoints, replay buffers and logs stay behind. The CSV's numbers are copied
 with 7 significant digits (float32 parameters carry no more; it halves the files), integers as they are, and
 stored xz-compressed as ``metrics.csv.xz`` (a quarter of the size); every loader reads ``x.csv`` or
-``x.csv.xz`` alike (launch/csv_store.py).
+``x.csv.xz`` alike (launch/csv_store.py). A run with fewer episodes than its config's M (stopped, or still
+running) is skipped with a line saying so; ``--partial`` copies it, and the tables show its episodes as
+"done of planned".
 
     python -m launch.publish_results collect runs/paper --out results/fig1     # layout <task>/<algo>/seed<k>/
 
@@ -73,6 +75,10 @@ class PublishError(ValueError):
 
 
 # --- collect -----------------------------------------------------------------------------------------------------
+def episodes_done(run_dir: Path) -> int:
+    return int(len(read_metrics(run_dir / "metrics.csv").get("episode", [])))
+
+
 def run_info(run_dir: Path, host: dict) -> dict:
     metrics = read_metrics(run_dir / "metrics.csv")
     log = run_dir / "run_swarm.log"
@@ -84,11 +90,14 @@ def run_info(run_dir: Path, host: dict) -> dict:
             "machine": host}
 
 
-def collect(sources: list[Path], out: Path, say=print, variant: dict | None = None) -> list[Path]:
+def collect(sources: list[Path], out: Path, say=print, variant: dict | None = None,
+            partial: bool = False) -> list[Path]:
     """Copy every run folder (one with metrics.csv and experiment.json) below ``sources`` into ``out``, in the
     <task>/<label>/seed<k> layout. ``variant`` (settings such as {"mix_targets": False}) is recorded in the copy's
-    experiment.json as the run's variant, for a run made before the setting had a flag; it joins the label."""
-    written = []
+    experiment.json as the run's variant, for a run made before the setting had a flag; it joins the label.
+    A run with fewer episodes than its config's M (stopped, or still running) is skipped, and said so, unless
+    ``partial``: then it is copied and the tables show it as "done of planned"."""
+    written, unfinished = [], []
     host = machine()   # bench/common.py: CPU model, cores, memory, versions; the same for every run copied
     for source in sources:
         source = Path(source)
@@ -99,6 +108,11 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
                 say(f"skipped {run_dir}: no experiment.json (not a run_experiment run folder)")
                 continue
             exp = json.loads((run_dir / "experiment.json").read_text())
+            done, planned = episodes_done(run_dir), int(exp["config"]["M"])
+            if done < planned and not partial:
+                say(f"skipped {run_dir}: unfinished, {done} of {planned} episodes (--partial copies it anyway)")
+                unfinished.append(run_dir)
+                continue
             if variant:
                 exp["overrides"] = {**exp.get("overrides", {}), **variant}
                 exp["label"] = variant_label(exp["algo"], exp["overrides"])
@@ -129,7 +143,9 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
                 f"{info['wall_s'] / 3600:.2f} h of launcher wall time")
             written.append(dest)
     if not written:
-        raise PublishError(f"no run folders (metrics.csv + experiment.json) below {', '.join(map(str, sources))}")
+        what = f"only unfinished run folders ({len(unfinished)}; --partial copies them)" if unfinished else \
+            "no run folders (metrics.csv + experiment.json)"
+        raise PublishError(f"{what} below {', '.join(map(str, sources))}")
     return written
 
 
@@ -500,6 +516,8 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--out", type=Path, required=True, help="e.g. results/fig1")
     c.add_argument("--variant", nargs="+", default=[], metavar="KEY=VALUE",
                    help="record a setting the runs were made with, e.g. mix_targets=false")
+    c.add_argument("--partial", action="store_true",
+                   help="also copy runs with fewer episodes than planned (they are skipped by default)")
     r = sub.add_parser("report", help="regenerate results/ tables and plots from the committed files")
     r.add_argument("results", type=Path, nargs="?", default=ROOT / "results")
     r.add_argument("--smooth", type=int, default=None, help="moving-average window of fig1 (default: a tenth)")
@@ -512,7 +530,7 @@ def main(argv: list[str] | None = None) -> int:
                 if not eq or not key:
                     raise PublishError(f"--variant {item!r} is not KEY=VALUE")
                 variant[key] = {"true": True, "false": False}.get(value.lower(), value)
-            collect(args.sources, args.out, variant=variant)
+            collect(args.sources, args.out, variant=variant, partial=args.partial)
         else:
             report(args.results, args.smooth)
     except (PublishError, FileNotFoundError, ValueError) as err:

@@ -78,7 +78,11 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     fake_evaluation(dac_dir, [-1.0], [9.0], stale=True)                        # not copied
     results = tmp_path / "results"
     fake_toy(results / "toy")
-    written = collect([grid], results / "fig1", say=lambda *_: None)
+    said = []
+    assert len(collect([grid], results / "fig1", say=said.append)) == 2          # the unfinished run is skipped
+    assert said[0] == f"skipped {dac_dir}: unfinished, 10 of 20 episodes (--partial copies it anyway)"
+    assert not (results / "fig1" / "formation" / "dac-er").exists()
+    written = collect([grid], results / "fig1", say=lambda *_: None, partial=True)
     assert len(written) == 3
     copied = results / "fig1" / "formation" / "dpdac-er" / "seed0"
     assert sorted(p.name for p in copied.iterdir()) == ["config.json", "evaluation.json", "experiment.json",
@@ -91,7 +95,7 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
     assert second == ["1", "1", "1.5", "0.5", "1.648721", "-1.25e-05"]
     info = json.loads((copied / "run_info.json").read_text())
     assert info["episodes_done"] == 20 and info["wall_s"] == 3600.0 and info["episode_s_sum"] == 10.0
-    collect([grid / "formation" / "dac-er"], results / "fig1_20k", say=lambda *_: None)   # a second figure folder
+    collect([grid / "formation" / "dac-er"], results / "fig1_20k", say=lambda *_: None, partial=True)   # a 2nd folder
     shutil.rmtree(grid)                                  # the report needs nothing but results/
     (results / "README.md").write_text("# Our results\n\nprose\n\n<!-- generated:fig1 -->\nold\n<!-- end:fig1 -->\n"
                                        "\nmore prose\n")
@@ -150,6 +154,15 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "evaluation.json: not JSON" in capsys.readouterr().err
     (run / "evaluation.json").unlink()
     assert main(["collect", str(tmp_path / "runs"), "--out", str(tmp_path / "r" / "fig1")]) == 0
+    fake_run(tmp_path / "stopped", "swapping", "masac", 0, 10, 0.0, 1.0, planned=20000)
+    assert main(["collect", str(tmp_path / "stopped"), "--out", str(tmp_path / "r" / "fig1")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "only unfinished run folders (1; --partial copies them) below" in err
+    assert not (tmp_path / "r" / "fig1" / "swapping").exists()
+    assert main(["collect", str(tmp_path / "stopped"), "--out", str(tmp_path / "r" / "fig1"), "--partial"]) == 0
+    info = json.loads((tmp_path / "r" / "fig1" / "swapping" / "masac" / "seed0" / "run_info.json").read_text())
+    assert (info["episodes_done"], info["episodes_planned"]) == (10, 20000)
+    shutil.rmtree(tmp_path / "r" / "fig1" / "swapping")
     (tmp_path / "r" / "fig1" / "formation" / "dpdac-er" / "seed0" / "evaluation.json").write_text('{"episodes": 2}')
     assert main(["report", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err
