@@ -342,13 +342,13 @@ def eval_markdown(rows: list[dict]) -> str:
 
 
 SPANS = 10          # the spans table: each run's episodes in tenths
-LOW_WINDOW = 200    # and the lowest mean cost over this many consecutive episodes (at most a tenth of the run)
+LOW_WINDOW = 200    # and the lowest and highest mean cost over this many consecutive episodes (at most a tenth)
 LAMBDA_FROM = 500   # log λ's rate is measured from this episode (at most a tenth of the run) to the last
 
 
 def span_rows(runs: list) -> list[dict]:
-    """Per run: the mean cost and return over each tenth of its episodes, the lowest moving mean of its cost over
-    ``window`` episodes and the episode that window starts at, and how fast log λ moved, per episode, from
+    """Per run: the mean cost and return over each tenth of its episodes, the lowest and the highest moving mean of
+    its cost over ``window`` episodes and the episodes those windows start at, and how fast log λ moved, per episode, from
     episode ``LAMBDA_FROM`` to the last (in units of the run's l_λ where it had one)."""
     rows = []
     for r in sorted(runs, key=lambda r: (_group_order((r.task, r.label)), r.seed)):
@@ -361,11 +361,12 @@ def span_rows(runs: list) -> list[dict]:
         window = min(LOW_WINDOW, n // SPANS)
         sums = np.concatenate([[0.0], np.cumsum(cost)])
         moving = (sums[window:] - sums[:-window]) / window   # moving[s]: the mean of episodes s .. s + window - 1
-        low = int(np.argmin(moving))
+        low, high = int(np.argmin(moving)), int(np.argmax(moving))
         row = {"task": r.task, "label": r.label, "algo": r.algo, "seed": r.seed, "episodes": n, "edges": edges,
                "cost": [float(cost[a:b].mean()) for a, b in zip(edges, edges[1:])],
                "return": [float(ret[a:b].mean()) for a, b in zip(edges, edges[1:])],
                "low_window": window, "low_cost": float(moving[low]), "low_from": low,
+               "high_cost": float(moving[high]), "high_from": high,
                "lambda_from": min(LAMBDA_FROM, n // SPANS), "log_lambda_rate": None, "l_lambda": None}
         if learns_lambda(r):
             lam = np.asarray(r.metrics["lambda_mean"], dtype=float)
@@ -385,10 +386,12 @@ def spans_markdown(rows: list[dict]) -> str:
         group = [r for r in rows if r["episodes"] == n]
         edges, window = group[0]["edges"], group[0]["low_window"]
         spans = [f"{a:,}-{b - 1:,}" for a, b in zip(edges, edges[1:])]
-        out += [f"Mean per tenth of the run ({n:,} episodes), the lowest mean cost over {window} consecutive "
-                f"episodes, and the rate of log λ per episode from episode {group[0]['lambda_from']:,} on.", "",
-                "| task | algorithm | seed | | " + " | ".join(spans) + f" | lowest {window}-episode cost | log λ per episode |",
-                "|---|---|---|---|" + "---|" * len(spans) + "---|---|"]
+        out += [f"Mean per tenth of the run ({n:,} episodes), the lowest and the highest mean cost over {window} "
+                f"consecutive episodes, and the rate of log λ per episode from episode {group[0]['lambda_from']:,} "
+                "on.", "",
+                "| task | algorithm | seed | | " + " | ".join(spans) + f" | lowest {window}-episode cost | "
+                f"highest {window}-episode cost | log λ per episode |",
+                "|---|---|---|---|" + "---|" * len(spans) + "---|---|---|"]
         for r in group:
             name = display_name(r)
             rate = r["log_lambda_rate"]
@@ -400,8 +403,9 @@ def spans_markdown(rows: list[dict]) -> str:
                 rate = f"{rate:.2e}"
             out.append(f"| {TASK_NAMES.get(r['task'], r['task'])} | {name} | {r['seed']} | cost | "
                        + " | ".join(f"{c:.3f}" for c in r["cost"])
-                       + f" | {r['low_cost']:.3f} (from episode {r['low_from']:,}) | {rate} |")
-            out.append("| | | | return | " + " | ".join(f"{v:.1f}" for v in r["return"]) + " | | |")
+                       + f" | {r['low_cost']:.3f} (from episode {r['low_from']:,}) | "
+                       f"{r['high_cost']:.3f} (from episode {r['high_from']:,}) | {rate} |")
+            out.append("| | | | return | " + " | ".join(f"{v:.1f}" for v in r["return"]) + " | | | |")
         out.append("")
     return "\n".join(out)
 

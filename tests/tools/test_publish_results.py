@@ -184,7 +184,7 @@ def test_collect_records_a_variant_the_run_had_no_flag_for(tmp_path):
 
 
 def test_the_spans_table_of_a_folder_whose_readme_asks_for_it(tmp_path):
-    # 40 episodes: tenths of 4; the cost is 3 but for episodes 24-27 (1), the return is the episode, and
+    # 40 episodes: tenths of 4; the cost is 3 but for episodes 8-11 (5) and 24-27 (1), the return is the episode, and
     # λ = exp(2 l_λ e): log λ moves by 2 l_λ per episode
     results = tmp_path / "results"
     d = fake_run(results / "fig1_20k", "formation", "dpdac-er", 0, 40, 0.0, 3.0)
@@ -195,23 +195,25 @@ def test_the_spans_table_of_a_folder_whose_readme_asks_for_it(tmp_path):
         w = csv.writer(f)
         w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean"])
         for e in range(40):
-            w.writerow([e, e, 1.0 if 24 <= e <= 27 else 3.0, 0.5, math.exp(2 * 3e-5 * e)])
+            w.writerow([e, e, 1.0 if 24 <= e <= 27 else 5.0 if 8 <= e <= 11 else 3.0, 0.5, math.exp(2 * 3e-5 * e)])
     fake_run(results / "fig1", "formation", "dpdac-er", 0, 20, 0.0, 1.5)   # no marker: no spans table
     (results / "README.md").write_text("# R\n\n<!-- generated:fig1_20k_spans -->\n<!-- end:fig1_20k_spans -->\n")
     summary = report(results, say=lambda *_: None)
     assert "fig1_spans" not in summary
     (row,) = summary["fig1_20k_spans"]
     assert row["edges"] == list(range(0, 41, 4))
-    assert row["cost"] == pytest.approx([3.0] * 6 + [1.0] + [3.0] * 3)
+    assert row["cost"] == pytest.approx([3.0, 3.0, 5.0] + [3.0] * 3 + [1.0] + [3.0] * 3)
     assert row["return"] == pytest.approx([4 * k + 1.5 for k in range(10)])        # mean of 4k .. 4k + 3
     # the window is a tenth of the run (4 episodes < 200): lowest exactly on episodes 24-27
     assert row["low_window"] == 4 and row["low_cost"] == pytest.approx(1.0) and row["low_from"] == 24
+    assert row["high_cost"] == pytest.approx(5.0) and row["high_from"] == 8          # episodes 8-11
     assert row["log_lambda_rate"] / row["l_lambda"] == pytest.approx(2.0)          # from episode 4 to 39
     text = (results / "README.md").read_text()
-    assert "| 0-3 | 4-7 |" in text and "| 36-39 | lowest 4-episode cost | log λ per episode |" in text
-    assert ("| Formation | DPDAC-ER | 0 | cost | 3.000 | 3.000 | 3.000 | 3.000 | 3.000 | 3.000 | 1.000 | 3.000 | "
-            "3.000 | 3.000 | 1.000 (from episode 24) | 2.00 l_λ |") in text
-    assert "| | | | return | 1.5 | 5.5 | 9.5 |" in text
+    assert "| 0-3 | 4-7 |" in text
+    assert "| 36-39 | lowest 4-episode cost | highest 4-episode cost | log λ per episode |" in text
+    assert ("| Formation | DPDAC-ER | 0 | cost | 3.000 | 3.000 | 5.000 | 3.000 | 3.000 | 3.000 | 1.000 | 3.000 | "
+            "3.000 | 3.000 | 1.000 (from episode 24) | 5.000 (from episode 8) | 2.00 l_λ |") in text
+    assert "| | | | return | 1.5 | 5.5 | 9.5 |" in text and text.count("| | | |\n") == 1
     assert "generated:fig1_spans" not in text
 
 
