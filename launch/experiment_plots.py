@@ -137,6 +137,17 @@ def group_runs(runs: Iterable[RunInfo], key: Callable[[RunInfo], str] | None = N
     return out
 
 
+def seed_counts(groups: dict, task_list: list[str], label: str) -> str:
+    """The legend's seed count of one line: "3 seeds" where every panel that has the line has that many, else
+    one count per panel, left to right, with "–" where the line is absent ("1/–/2 seeds")."""
+    counts = [len(groups[t].get(label, [])) for t in task_list]
+    present = {n for n in counts if n}
+    if len(present) == 1:
+        n = present.pop()
+        return f"{n} seed{'s' if n != 1 else ''}"
+    return "/".join(str(n) if n else "–" for n in counts) + " seeds"
+
+
 def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None = None, title: str = "",
                            names: Mapping[str, str] | None = None, tasks: Iterable[str] | None = None,
                            key: Callable[[RunInfo], str] | None = None):
@@ -195,16 +206,18 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
             ax.grid(alpha=0.3)
     handles = []
     for lab in labels:
-        n = max(len(groups[t].get(lab, [])) for t in task_list)
-        handles.append(Line2D([], [], color=colours[lab], lw=2, label=f"{shown[lab]} ({n} seed{'s' if n != 1 else ''})"))
+        handles.append(Line2D([], [], color=colours[lab], lw=2,
+                              label=f"{shown[lab]} ({seed_counts(groups, task_list, lab)})"))
     handles.append(Line2D([], [], color="k", ls="--", lw=1.2, label="cost threshold b̄ (dashed)"))
     longest = max(len(h.get_label()) for h in handles)
     ncol = max(1, min(len(handles), int(width * 72 / (longest * 5.6 + 40))))   # legend entries in points
     fig.legend(handles=handles, loc="lower center", ncol=ncol, fontsize=9, frameon=False)
     n_rows = (len(handles) + ncol - 1) // ncol
     smoothing = ", ".join(str(w) for w in sorted(windows))
+    per_panel = any("/" in h.get_label() for h in handles)
     fig.suptitle((title or "Learning curves") + f"\nmean ± std over seeds of the per-seed moving average "
-                 f"over {smoothing} episode{'s' if smoothing != '1' else ''}", fontsize=11)
+                 f"over {smoothing} episode{'s' if smoothing != '1' else ''}"
+                 + ("; a/b/c seeds: per panel, left to right" if per_panel else ""), fontsize=11)
     fig.tight_layout(rect=(0, 0.035 * n_rows + 0.01, 1, 1))
     return fig
 

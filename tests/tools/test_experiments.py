@@ -3,6 +3,7 @@ decision on fixture run folders, the metrics columns the plots need, and a plot 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 from pathlib import Path
 
@@ -340,6 +341,13 @@ def test_the_plot_has_cost_and_reward_panels_one_line_per_algorithm_and_the_thre
     assert len(ax_ret.collections) == 2                                 # and its ± std band
     legend = [t.get_text() for t in fig.legends[0].get_texts()]
     assert legend[:2] == ["DPDAC-ER (2 seeds)", "DAC-ER (2 seeds)"] and "threshold" in legend[2]
+    assert "per panel" not in fig._suptitle.get_text()
+    # a second task with one DPDAC-ER seed: the legend counts per panel, left to right
+    extra = dataclasses.replace(runs[0], task="aggregation")
+    fig2 = plots.figure_learning_curves(runs + [extra], smooth_window=10)
+    legend2 = [t.get_text() for t in fig2.legends[0].get_texts()]
+    assert legend2[:2] == ["DPDAC-ER (1/2 seeds)", "DAC-ER (2 seeds)"]   # Aggregation's panel, then Formation's
+    assert "a/b/c seeds: per panel, left to right" in fig2._suptitle.get_text()
     # the mean line is the mean over seeds of the smoothed per-seed curves
     seeds = [r for r in runs if r.label == "dpdac-er"]
     expected = np.mean([plots.smooth(r.metrics["team_return"], 10) for r in seeds], axis=0)
