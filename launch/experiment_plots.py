@@ -204,17 +204,15 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
         ax_r.set_xlabel("episode")
         for ax in (ax_c, ax_r):
             ax.grid(alpha=0.3)
-    handles = []
-    for lab in labels:
-        handles.append(Line2D([], [], color=colours[lab], lw=2,
-                              label=f"{shown[lab]} ({seed_counts(groups, task_list, lab)})"))
+    counted = {lab: seed_counts(groups, task_list, lab) for lab in labels}
+    handles = [Line2D([], [], color=colours[lab], lw=2, label=f"{shown[lab]} ({counted[lab]})") for lab in labels]
     handles.append(Line2D([], [], color="k", ls="--", lw=1.2, label="cost threshold b̄ (dashed)"))
     longest = max(len(h.get_label()) for h in handles)
     ncol = max(1, min(len(handles), int(width * 72 / (longest * 5.6 + 40))))   # legend entries in points
     fig.legend(handles=handles, loc="lower center", ncol=ncol, fontsize=9, frameon=False)
     n_rows = (len(handles) + ncol - 1) // ncol
     smoothing = ", ".join(str(w) for w in sorted(windows))
-    per_panel = any("/" in h.get_label() for h in handles)
+    per_panel = any("/" in c for c in counted.values())
     fig.suptitle((title or "Learning curves") + f"\nmean ± std over seeds of the per-seed moving average "
                  f"over {smoothing} episode{'s' if smoothing != '1' else ''}"
                  + ("; a/b/c seeds: per panel, left to right" if per_panel else ""), fontsize=11)

@@ -75,12 +75,7 @@ class PublishError(ValueError):
 
 
 # --- collect -----------------------------------------------------------------------------------------------------
-def episodes_done(run_dir: Path) -> int:
-    return int(len(read_metrics(run_dir / "metrics.csv").get("episode", [])))
-
-
-def run_info(run_dir: Path, host: dict) -> dict:
-    metrics = read_metrics(run_dir / "metrics.csv")
+def run_info(run_dir: Path, host: dict, metrics: dict) -> dict:
     log = run_dir / "run_swarm.log"
     walls = [float(w) for w in WALL_RE.findall(log.read_text())] if log.exists() else []
     exp = json.loads((run_dir / "experiment.json").read_text())
@@ -108,7 +103,8 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
                 say(f"skipped {run_dir}: no experiment.json (not a run_experiment run folder)")
                 continue
             exp = json.loads((run_dir / "experiment.json").read_text())
-            done, planned = episodes_done(run_dir), int(exp["config"]["M"])
+            metrics = read_metrics(run_dir / "metrics.csv")
+            done, planned = len(metrics.get("episode", [])), int(exp["config"]["M"])
             if done < planned and not partial:
                 say(f"skipped {run_dir}: unfinished, {done} of {planned} episodes (--partial copies it anyway)")
                 unfinished.append(run_dir)
@@ -137,7 +133,7 @@ def collect(sources: list[Path], out: Path, say=print, variant: dict | None = No
                         raise PublishError(f"{evaluation}: not JSON ({err})") from None
                     evaluated.pop("run_dir", None)                # a path on the machine that ran it
                     (dest / "evaluation.json").write_text(json.dumps(evaluated, indent=2) + "\n")
-            info = run_info(run_dir, host)
+            info = run_info(run_dir, host, metrics)
             (dest / "run_info.json").write_text(json.dumps(info, indent=2) + "\n")
             say(f"{dest}: {info['episodes_done']}/{info['episodes_planned']} episodes, "
                 f"{info['wall_s'] / 3600:.2f} h of launcher wall time")
@@ -348,8 +344,8 @@ LAMBDA_FROM = 500   # log λ's rate is measured from this episode (at most a ten
 
 def span_rows(runs: list) -> list[dict]:
     """Per run: the mean cost and return over each tenth of its episodes, the lowest and the highest moving mean of
-    its cost over ``window`` episodes and the episodes those windows start at, and how fast log λ moved, per episode, from
-    episode ``LAMBDA_FROM`` to the last (in units of the run's l_λ where it had one)."""
+    its cost over ``window`` episodes and the episodes those windows start at, and how fast log λ moved, per
+    episode, from episode ``LAMBDA_FROM`` to the last (in units of the run's l_λ where it had one)."""
     rows = []
     for r in sorted(runs, key=lambda r: (_group_order((r.task, r.label)), r.seed)):
         n = len(r.metrics.get("episode", []))
