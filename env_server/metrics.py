@@ -60,7 +60,10 @@ class Summary:
         episode itself measured: return, cost, steps, missing actions)."""
         row = {"agents_ready": len(reports), "play_s": play_s, "episode_s": total_s}
         stats = [r.stats for r in reports.values()]
-        for name in ("lambda", "alpha", "loss_critic_r", "loss_critic_c", "loss_actor", "round_s", "train_s"):
+        # qc_mean and loss_dual: the cost critics' mean estimate on the dual step's batch, which (15) compares
+        # with b, and J_D before the step; only the constrained learners report them
+        for name in ("lambda", "alpha", "loss_critic_r", "loss_critic_c", "loss_actor", "round_s", "train_s",
+                     "qc_mean", "loss_dual"):
             values = [s[name] for s in stats if name in s]
             row[f"{name}_mean"] = float(np.mean(values)) if values else ""
         for i in range(self.n_agents):

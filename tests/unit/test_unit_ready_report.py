@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from env_server.metrics import MAX_STAT, check_ready_report
+from env_server.metrics import MAX_STAT, Summary, check_ready_report
 from swarm_proto.messages import ProtocolError, Reject, Ready
 
 DIGEST = np.zeros(8, np.float32)
@@ -31,3 +31,28 @@ def test_malformed_reports_are_refused_with_a_reason(report, reason):
     with pytest.raises(ProtocolError) as err:
         check_ready_report(report)
     assert err.value.reason is reason
+
+
+def test_an_episode_row_averages_the_reports_that_closed_it():
+    # two constrained agents and one that reported no dual step yet (its buffer still filling)
+    reports = {0: Ready(3, {"lambda": 1.5, "alpha": 0.2, "qc_mean": 1.25, "loss_dual": -0.5, "rejected": 2.0},
+                        np.array([1, 0], np.float32)),
+               1: Ready(3, {"lambda": 2.5, "alpha": 0.4, "qc_mean": 0.75, "loss_dual": -1.5},
+                        np.array([0, 1], np.float32)),
+               2: Ready(3, {"lambda": 2.0, "alpha": 0.6}, np.array([1, 1], np.float32))}
+    row = Summary(n_agents=4).summarise(reports, play_s=0.5, total_s=0.75, env_rejects=1)
+    assert row["lambda_mean"] == pytest.approx(2.0) and row["alpha_mean"] == pytest.approx(0.4)
+    # Q̂_c and J_D over the agents that reported them: (1.25 + 0.75) / 2 and (-0.5 - 1.5) / 2
+    assert row["qc_mean_mean"] == pytest.approx(1.0) and row["loss_dual_mean"] == pytest.approx(-1.0)
+    assert row["loss_actor_mean"] == ""                    # nobody reported it
+    assert (row["lambda_0"], row["lambda_2"], row["lambda_3"]) == (1.5, 2.0, "")   # agent 3 sent no report
+    assert row["agents_ready"] == 3 and row["agent_rejects"] == 2 and row["env_rejects"] == 1
+    # max_i |x_i - mean| with mean (2/3, 2/3): |(1/3, -2/3)| = |(-2/3, 1/3)| = √5/3 > |(1/3, 1/3)|
+    assert row["disagreement"] == pytest.approx(5 ** 0.5 / 3)
+    assert row["average_drift"] == ""                      # drift needs all 4 agents' sketches
+
+
+def test_an_unconstrained_learners_row_leaves_the_dual_columns_empty():
+    row = Summary(n_agents=1).summarise({0: Ready(3, {"lambda": 0.0, "alpha": 0.1}, DIGEST)}, 0.5, 0.75, 0)
+    assert row["qc_mean_mean"] == "" and row["loss_dual_mean"] == ""
+    assert row["average_drift"] == 0.0                     # the first full sketch is the reference
