@@ -53,6 +53,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 from agent_node.algorithms import ALGORITHMS
+from agent_node.config import discounted_threshold
 from launch.common import machine
 from launch.csv_store import copy_csv_rounded, csv_exists, find_csv
 from launch.experiment.summary import evaluation_outdated
@@ -342,10 +343,23 @@ LOW_WINDOW = 200    # and the lowest and highest mean cost over this many consec
 LAMBDA_FROM = 500   # log λ's rate is measured from this episode (at most a tenth of the run) to the last
 
 
+def dual_threshold(run) -> float | None:
+    """b, the per-step discounted threshold that the dual step compares the cost critics' Q̂_c with, from the
+    run's config.json (None where that does not say)."""
+    path = run.path / "config.json"
+    cfg = json.loads(path.read_text()) if path.exists() else {}
+    learner, run_cfg = cfg.get("learner", {}), cfg.get("run", {})
+    b_bar = learner.get("cost_threshold", run.threshold)
+    if b_bar is None or "gamma" not in learner or "episode_length" not in run_cfg:
+        return None
+    return discounted_threshold(float(b_bar), float(learner["gamma"]), int(run_cfg["episode_length"]))
+
+
 def span_rows(runs: list) -> list[dict]:
     """Per run: the mean cost and return over each tenth of its episodes, the lowest and the highest moving mean of
-    its cost over ``window`` episodes and the episodes those windows start at, and how fast log λ moved, per
-    episode, from episode ``LAMBDA_FROM`` to the last (in units of the run's l_λ where it had one)."""
+    its cost over ``window`` episodes and the episodes those windows start at, how fast log λ moved, per
+    episode, from episode ``LAMBDA_FROM`` to the last (in units of the run's l_λ where it had one), and, where
+    metrics.csv has it, the mean per tenth of the cost critics' Q̂_c on the dual step's batches, with b."""
     rows = []
     for r in sorted(runs, key=lambda r: (_group_order((r.task, r.label)), r.seed)):
         n = len(r.metrics.get("episode", []))
@@ -371,6 +385,11 @@ def span_rows(runs: list) -> list[dict]:
             exp = r.path / "experiment.json"
             l_lambda = json.loads(exp.read_text())["config"].get("l_lambda") if exp.exists() else None
             row["l_lambda"] = float(l_lambda) if l_lambda else None
+        qc = r.metrics.get("qc_mean_mean")      # in metrics.csv from 2026-12-22 on (env_server/metrics.py)
+        if qc is not None and np.isfinite(qc).any():
+            row["qc"] = [float(np.nanmean(qc[a:b])) if np.isfinite(qc[a:b]).any() else None
+                         for a, b in zip(edges, edges[1:])]
+            row["b"] = dual_threshold(r)
         rows.append(row)
     return rows
 
@@ -384,7 +403,9 @@ def spans_markdown(rows: list[dict]) -> str:
         spans = [f"{a:,}-{b - 1:,}" for a, b in zip(edges, edges[1:])]
         out += [f"Mean per tenth of the run ({n:,} episodes), the lowest and the highest mean cost over {window} "
                 f"consecutive episodes, and the rate of log λ per episode from episode {group[0]['lambda_from']:,} "
-                "on.", "",
+                "on." + (" Q̂_c: the cost critics' mean estimate on the dual step's batches (agents' mean), which "
+                         "λ's step compares with the discounted threshold b." if any("qc" in r for r in group)
+                         else ""), "",
                 "| task | algorithm | seed | | " + " | ".join(spans) + f" | lowest {window}-episode cost | "
                 f"highest {window}-episode cost | log λ per episode |",
                 "|---|---|---|---|" + "---|" * len(spans) + "---|---|---|"]
@@ -402,6 +423,10 @@ def spans_markdown(rows: list[dict]) -> str:
                        + f" | {r['low_cost']:.3f} (from episode {r['low_from']:,}) | "
                        f"{r['high_cost']:.3f} (from episode {r['high_from']:,}) | {rate} |")
             out.append("| | | | return | " + " | ".join(f"{v:.1f}" for v in r["return"]) + " | | | |")
+            if "qc" in r:
+                b = "" if r["b"] is None else f" (b = {r['b']:.3f})"
+                out.append(f"| | | | Q̂_c{b} | " + " | ".join("n/a" if v is None else f"{v:.3f}" for v in r["qc"])
+                           + " | | | |")
         out.append("")
     return "\n".join(out)
 

@@ -217,6 +217,31 @@ def test_the_spans_table_of_a_folder_whose_readme_asks_for_it(tmp_path):
     assert "generated:fig1_spans" not in text
 
 
+def test_the_spans_table_shows_the_cost_critics_estimate_against_b_where_metrics_have_it(tmp_path):
+    # 20 episodes, tenths of 2: no dual step over episodes 0-3 (buffer filling), then Q̂_c = episode / 4
+    results = tmp_path / "results"
+    d = fake_run(results / "fig1_20k", "formation", "dpdac-er", 0, 20, 0.0, 3.0)
+    (d / "config.json").write_text(json.dumps({"run": {"task": "formation", "seed": 0, "episode_length": 25},
+                                               "learner": {"gamma": 0.95, "cost_threshold": 2.0}}))
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean", "qc_mean_mean"])
+        for e in range(20):
+            w.writerow([e, e, 3.0, 0.5, 1.65, "" if e < 4 else e / 4])
+    fake_run(results / "fig1_20k", "aggregation", "masac-lag", 0, 20, 0.0, 1.0)   # a run from before the column
+    (results / "README.md").write_text("# R\n\n<!-- generated:fig1_20k_spans -->\n<!-- end:fig1_20k_spans -->\n")
+    rows = {r["task"]: r for r in report(results, say=lambda *_: None)["fig1_20k_spans"]}
+    assert "qc" not in rows["aggregation"]
+    # span k holds episodes 2k, 2k + 1: mean (4k + 1) / 8 from span 2 on
+    qc = rows["formation"]["qc"]
+    assert qc[:2] == [None, None] and qc[2:] == pytest.approx([(4 * k + 1) / 8 for k in range(2, 10)])
+    # b = (1 - 0.95^25) 2 / (0.05 * 25) = 1.156
+    assert rows["formation"]["b"] == pytest.approx((1 - 0.95 ** 25) * 2 / 1.25) == pytest.approx(1.1562, abs=1e-4)
+    text = (results / "README.md").read_text()
+    assert "| | | | Q̂_c (b = 1.156) | n/a | n/a | 1.125 | 1.625 | 2.125 |" in text
+    assert text.count("Q̂_c (b =") == 1 and "the dual step's batches" in text
+
+
 def test_runs_of_several_tasks_get_a_table_per_task(tmp_path):
     grid = tmp_path / "runs"
     fake_run(grid, "formation", "dpdac-er", 0, 10, 0.0, 3.0)
