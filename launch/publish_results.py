@@ -61,6 +61,7 @@ from launch.experiment_config import TASKS
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,
                                     variant_label)
 from launch.plots import read_metrics
+from swarm_proto.config import cost_threshold
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
 TAIL_FRACTION = 0.1
@@ -349,7 +350,8 @@ def dual_threshold(run) -> float | None:
     path = run.path / "config.json"
     cfg = json.loads(path.read_text()) if path.exists() else {}
     learner, run_cfg = cfg.get("learner", {}), cfg.get("run", {})
-    b_bar = learner.get("cost_threshold", run.threshold)
+    b_bar = cost_threshold(cfg)
+    b_bar = run.threshold if b_bar is None else b_bar
     if b_bar is None or "gamma" not in learner or "episode_length" not in run_cfg:
         return None
     return discounted_threshold(float(b_bar), float(learner["gamma"]), int(run_cfg["episode_length"]))
