@@ -30,6 +30,11 @@ class LearnerConfig:
         "help": "the dual step: adam-log (Adam on log λ at l_λ, the Table 2 setting of these runs) or projected "
                 "(Algorithm 1 line 14 as printed: λ ← Π[0, λ_max](λ + l_λ (Q̂_c - b)), a plain step on λ)",
         "choices": ("adam-log", "projected")})
+    dual_states: str = field(default="buffer", metadata={
+        "help": "what the dual step compares with b: buffer ((15), the Table 2 setting of these runs: Q̂_c over the "
+                "batch's transitions) or start (the batch's episodes' first transitions (s_0, a_0) only, the "
+                "buffer's stand-in for (8)'s s̃ ~ ρ; an ablation)",
+        "choices": ("buffer", "start")})
     log_alpha_init: float = field(default=T2["log_alpha_0"], metadata={"help": "initial log α_i"})
     target_entropy: float = field(default=T2["H_0"], metadata={"help": "target entropy H_0"})
     buffer_size: int = field(default=T2["B"], metadata={"help": "replay buffer size |B_i| (transitions)"})
@@ -80,6 +85,8 @@ class LearnerConfig:
             raise ValueError("need 0 < lambda_max < inf and log_lambda_init <= log(lambda_max)")
         if self.lambda_update not in ("adam-log", "projected"):
             raise ValueError(f"lambda_update must be adam-log or projected, not {self.lambda_update!r}")
+        if self.dual_states not in ("buffer", "start"):
+            raise ValueError(f"dual_states must be buffer or start, not {self.dual_states!r}")
         if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:
             raise ValueError("need 0 < gamma < 1 and 0 <= tau <= 1")
         if not (0 <= self.max_param_distance < float("inf") and 0 <= self.robust_clip < float("inf")):

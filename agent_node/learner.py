@@ -146,8 +146,9 @@ class Learner:
         stats["loss_actor"] = loss_pi.item()
 
         if self.cfg.safe:
-            with torch.no_grad():
-                qc_buffer = self.qc(*now)
+            with torch.no_grad():   # (15) on the batch, or on its episodes' first transitions (dual_states)
+                qc_buffer = self.qc(*now) if self.cfg.dual_states == "buffer" else self.qc(
+                    *view(torch.as_tensor(batch["start_obs"]), torch.as_tensor(batch["start_act"])))
             stats["loss_dual"] = self.dual_step(qc_buffer)
             stats["qc_mean"] = qc_buffer.mean().item()
         if self.cfg.entropy:

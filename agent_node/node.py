@@ -152,7 +152,8 @@ class AgentNode(EpisodePlay, ConsensusRounds):
         if len(self.replay) < self.cfg.batch_size:
             return stats
         for _ in range(self.cfg.gradient_steps):
-            stats = self.learner.update(self.replay.sample(self.cfg.batch_size, self.rng))
+            stats = self.learner.update(self.replay.sample(self.cfg.batch_size, self.rng,
+                                                           starts=self.cfg.dual_states == "start"))
             self.counters["gradient_steps"] += 1
         return stats
 

@@ -42,7 +42,9 @@ class EpisodeReplay:
         self.next_slot = (s + 1) % self.slots
         self.episodes_added += 1
 
-    def sample(self, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, batch: int, rng: np.random.Generator, starts: bool = False) -> dict[str, np.ndarray]:
+        """``batch`` transitions, uniform over the stored ones. With ``starts``, also the first transition of each
+        one's episode (``start_obs``, ``start_act``), from the same draw: the random numbers used are the same."""
         total = len(self)
         if total == 0:
             raise ValueError("cannot sample an empty buffer")
@@ -50,9 +52,12 @@ class EpisodeReplay:
         ends = np.cumsum(self.length)
         slot = np.searchsorted(ends, flat, side="right")
         t = flat - (ends[slot] - self.length[slot])
-        return {"obs": self.obs[slot, t], "act": self.act[slot, t], "reward": self.reward[slot, t],
-                "cost": self.cost[slot, t], "next_obs": self.obs[slot, t + 1],
-                "terminated": self.terminated[slot, t]}
+        out = {"obs": self.obs[slot, t], "act": self.act[slot, t], "reward": self.reward[slot, t],
+               "cost": self.cost[slot, t], "next_obs": self.obs[slot, t + 1],
+               "terminated": self.terminated[slot, t]}
+        if starts:
+            out["start_obs"], out["start_act"] = self.obs[slot, 0], self.act[slot, 0]
+        return out
 
     def recent(self, n_episodes: int) -> dict[str, np.ndarray]:
         """The last ``n_episodes`` stored episodes, oldest first (what a checkpoint keeps of the buffer)."""

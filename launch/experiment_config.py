@@ -42,6 +42,9 @@ checkpoint_every    --checkpoint-every       checkpoint every K episodes (option
 lambda_update       --lambda-update          the dual step (optional, default adam-log: Adam on log λ,
                                              as these runs learn λ; projected: Algorithm 1 line 14, a
                                              projected gradient step on λ itself)
+dual_states         --dual-states            what the dual step compares with b (optional, default
+                                             buffer: (15) over the batch; start: the batch's episodes'
+                                             first transitions only, for (8)'s s̃ ~ ρ)
 ==================  =======================  =============================================================
 """
 from __future__ import annotations
@@ -103,10 +106,13 @@ PARAMS: tuple[Param, ...] = (
     Param("checkpoint_every", int, "--checkpoint-every", "checkpoint every K episodes", 50),
     Param("lambda_update", str, "--lambda-update", "the dual step (adam-log, projected: Algorithm 1 line 14)",
           "adam-log"),
+    Param("dual_states", str, "--dual-states", "what the dual step compares with b (buffer: (15); start: s_0 only)",
+          "buffer"),
 )
 BY_KEY = {p.key: p for p in PARAMS}
 TABLE2_KEYS = tuple(p.key for p in PARAMS[:14])
-CHOICES = {"graph": ("random", "all", "none"), "critic": ("gnn", "mlp"), "lambda_update": ("adam-log", "projected")}
+CHOICES = {"graph": ("random", "all", "none"), "critic": ("gnn", "mlp"), "lambda_update": ("adam-log", "projected"),
+           "dual_states": ("buffer", "start")}
 # Keys that may differ between a run folder and the grid asking for it: more (or fewer) episodes continue or
 # finish the same run; how often it checkpoints does not change what it learns.
 CONTINUABLE = ("M", "checkpoint_every")
@@ -235,7 +241,7 @@ def to_flags(cfg: Mapping[str, Any]) -> list[str]:
     flags = ["--task", cfg["task"]]
     for p in PARAMS:
         value = cfg[p.key]
-        if (p.key in ("w", "task_kwargs") and not value) or (p.key == "lambda_update" and value == p.default):
+        if (p.key in ("w", "task_kwargs") and not value) or (p.key in ("lambda_update", "dual_states") and value == p.default):
             continue   # run_swarm's defaults; it takes a non-zero shaping weight only with dac-er-shaped
         flags += [p.flag, repr(value) if isinstance(value, float) else str(value)]
     return flags

@@ -35,7 +35,7 @@ TASK_NAMES = {"aggregation": "Aggregation", "swapping": "Swapping", "formation":
               "formation3d": "Formation-3D", "toy": "Toy"}
 GRAPH_NAMES = {"random": "sparse", "all": "all-to-all", "none": "no communication"}
 KEY_NAMES = {"b_bar": "b̄", "w": "w", "N": "N", "density": "density", "critic": "critic", "l_lambda": "l_λ",
-             "log_lambda_0": "log λ₀", "lambda_update": "λ update", "gradient_steps": "gradient steps"}
+             "log_lambda_0": "log λ₀", "lambda_update": "λ update", "dual_states": "dual states", "gradient_steps": "gradient steps"}
 
 
 @dataclass

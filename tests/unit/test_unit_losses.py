@@ -266,6 +266,32 @@ def test_projected_dual_step_is_algorithm_1_line_14_on_lambda_itself():
     assert again.lam == 0.0
 
 
+def test_start_state_dual_step_compares_b_with_the_cost_critic_at_the_episodes_first_transitions():
+    learner = _learner(lambda_update="projected", dual_states="start")   # l_λ = 0.01, b = 1.1561767
+    batch = _batch(cost=3.0)
+    rng = np.random.default_rng(2)
+    batch["start_obs"] = rng.normal(size=(8, 2, 3)).astype(np.float32)
+    batch["start_act"] = rng.uniform(-1, 1, (8, 2, 2)).astype(np.float32)
+    lam0 = learner.lam
+    stats = learner.update(batch)
+    # the dual step comes after the critic step and only moves λ, so the stepped critic gives what it compared
+    with torch.no_grad():
+        at_start = learner.qc(torch.as_tensor(batch["start_obs"]), torch.as_tensor(batch["start_act"])).mean().item()
+        on_batch = learner.qc(torch.as_tensor(batch["obs"]), torch.as_tensor(batch["act"])).mean().item()
+    assert stats["qc_mean"] == pytest.approx(at_start, abs=1e-6)
+    assert abs(at_start - on_batch) > 1e-3                  # not the buffer mean of (15) under another name
+    assert learner.lam == pytest.approx(lam0 + 0.01 * (at_start - 1.1561767), abs=1e-6)
+    assert stats["loss_dual"] == pytest.approx(lam0 * (1.1561767 - at_start), abs=1e-5)
+    # the default compares b with the batch's own transitions, and needs no start states
+    del batch["start_obs"], batch["start_act"]
+    assert _learner(lambda_update="projected").update(batch)["qc_mean"] != pytest.approx(at_start, abs=1e-6)
+
+
+def test_dual_states_must_be_buffer_or_start():
+    with pytest.raises(ValueError, match="dual_states must be buffer or start, not 'initial'"):
+        LearnerConfig(dual_states="initial").validate()
+
+
 def test_adam_dual_step_moves_log_lambda_by_l_lambda_whatever_the_violation():
     small, large = _learner(), _learner()
     small.dual_step(torch.tensor([[2.0]]))          # Q̂_c - b = 0.84

@@ -58,6 +58,21 @@ def test_sampled_next_obs_is_the_following_step_of_the_same_episode():
     assert batch["obs"].dtype == np.float32 and batch["terminated"].dtype == bool
 
 
+def test_start_transitions_belong_to_each_sampled_transitions_own_episode_and_cost_no_random_numbers():
+    buf = EpisodeReplay(capacity=15, episode_length=5, n_agents=N, obs_dim=D, act_dim=A)
+    buf.add_episode(*_episode(1, 5))
+    buf.add_episode(*_episode(2, 3, terminal=True))
+    plain = buf.sample(200, np.random.default_rng(3))
+    assert "start_obs" not in plain and "start_act" not in plain
+    batch = buf.sample(200, np.random.default_rng(3), starts=True)
+    for key, value in plain.items():                       # the same transitions as without starts
+        np.testing.assert_array_equal(batch[key], value)
+    tag = batch["obs"][:, 0, 0] // 100
+    np.testing.assert_array_equal(batch["start_obs"], np.broadcast_to((100 * tag)[:, None, None], (200, N, D)))
+    np.testing.assert_array_equal(batch["start_act"], np.broadcast_to((100 * tag + 0.5)[:, None, None], (200, N, A)))
+    assert batch["start_obs"].dtype == batch["start_act"].dtype == np.float32
+
+
 def test_sampling_is_uniform_over_transitions_with_unequal_lengths():
     buf = EpisodeReplay(capacity=15, episode_length=5, n_agents=N, obs_dim=D, act_dim=A)
     for tag, T in ((1, 1), (2, 2), (3, 5)):
