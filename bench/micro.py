@@ -160,31 +160,48 @@ def replay_memory(n: int, *, task: str, hidden: int) -> dict:
 
 
 def checkpoint_cost(n: int, *, task: str, hidden: int, seed: int, reps: int = 3) -> dict:
-    """AgentNode.save_checkpoint (learner, optimizers, the last 200 buffer episodes, fsync) on a node whose
-    buffer holds 200 episodes; the system writes one every ``checkpoint_every`` episodes per agent."""
+    """AgentNode.save_checkpoint as a run writes it: every ``checkpoint_every`` episodes per agent, the learner,
+    optimizers and RNG with the episodes played since the last one appended to the buffer's segment files
+    (``checkpoint_s``), and once at the end the learner with the last 200 buffer episodes inside the checkpoint
+    (``final_checkpoint_s``); fsync included."""
+    from agent_node import checkpoint
     from agent_node.node import AgentNode
     from agent_node.replay import EpisodeReplay
     from swarm_proto.config import RunConfig
     from swarm_proto.net import NetConfig
     one_thread()
     learner, cfg, obs_dim, act_dim = one_learner(n, task, hidden, seed)
-    with tempfile.TemporaryDirectory() as tmp:
-        node = AgentNode(RunConfig(n_agents=n, task=task, out_dir=tmp), NetConfig(), cfg, 0)
-        node.learner = learner
-        node.replay = EpisodeReplay(cfg.buffer_size, EPISODE_LENGTH, n, obs_dim, act_dim)
-        rng = np.random.default_rng(0)
-        for _ in range(cfg.checkpoint_buffer_episodes):
+    rng = np.random.default_rng(0)
+
+    def play(episodes: int) -> None:
+        for _ in range(episodes):
             node.replay.add_episode(rng.standard_normal((EPISODE_LENGTH + 1, n, obs_dim)).astype(np.float32),
                                     rng.uniform(-1, 1, (EPISODE_LENGTH, n, act_dim)).astype(np.float32),
                                     np.zeros(EPISODE_LENGTH, np.float32), np.zeros(EPISODE_LENGTH, np.float32),
                                     np.zeros(EPISODE_LENGTH, bool))
-        times = []
+
+    with tempfile.TemporaryDirectory() as tmp:
+        node = AgentNode(RunConfig(n_agents=n, task=task, out_dir=tmp), NetConfig(), cfg, 0)
+        node.learner = learner
+        node.replay = EpisodeReplay(cfg.buffer_size, EPISODE_LENGTH, n, obs_dim, act_dim)
+        node.segments = checkpoint.ReplaySegments(node.checkpoint_path().with_suffix(".replay"))   # as build() does
+        play(cfg.checkpoint_buffer_episodes)
+        node.save_checkpoint(1)                   # the segments now hold what came before
+        every = max(cfg.checkpoint_every, 1)
+        times, final = [], []
         for r in range(reps):
+            play(every)
             t = now()
-            node.save_checkpoint(r + 1)
+            node.save_checkpoint(r + 2)
             times.append(now() - t)
         size = Path(node.checkpoint_path()).stat().st_size
-    return {"n": n, "checkpoint_s": med(times), "bytes": size, "every_episodes": cfg.checkpoint_every}
+        for r in range(reps):
+            t = now()
+            node.save_checkpoint(reps + 2, finished=True)
+            final.append(now() - t)
+        final_size = Path(node.checkpoint_path()).stat().st_size
+    return {"n": n, "checkpoint_s": med(times), "bytes": size, "every_episodes": cfg.checkpoint_every,
+            "final_checkpoint_s": med(final), "final_bytes": final_size}
 
 
 def bare_agent_rss(n: int, *, task: str, hidden: int, seed: int,
