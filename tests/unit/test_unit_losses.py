@@ -282,9 +282,10 @@ def test_start_state_dual_step_compares_b_with_the_cost_critic_at_the_episodes_f
     assert abs(at_start - on_batch) > 1e-3                  # not the buffer mean of (15) under another name
     assert learner.lam == pytest.approx(lam0 + 0.01 * (at_start - 1.1561767), abs=1e-6)
     assert stats["loss_dual"] == pytest.approx(lam0 * (1.1561767 - at_start), abs=1e-5)
-    # the default compares b with the batch's own transitions, and needs no start states
+    # the default compares b with the batch's own transitions, and needs no start states: the same learner (same
+    # seed, same batch, so the same stepped critic) then reports the batch mean
     del batch["start_obs"], batch["start_act"]
-    assert _learner(lambda_update="projected").update(batch)["qc_mean"] != pytest.approx(at_start, abs=1e-6)
+    assert _learner(lambda_update="projected").update(batch)["qc_mean"] == pytest.approx(on_batch, abs=1e-6)
 
 
 def test_dual_states_must_be_buffer_or_start():
