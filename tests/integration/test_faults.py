@@ -69,8 +69,12 @@ def test_one_sided_link_drops_move_the_average(tmp_path):
 def test_killed_agent_restarts_from_its_checkpoint_and_paused_agent_does_not_stall_the_rest(tmp_path):
     out = tmp_path / "run"
     every = 5
-    episodes = 120
-    pause_at = 70   # late enough that agent 1 is back from its restart: only agent 2 is missing in the pause
+    # At up to ~35 episodes/s (3 agents, small networks), agent 1's restart (0.5 s, then a new process: imports,
+    # sessions, its checkpoint) has taken 40-60 episodes, and a 3 s pause ~30-60 more. So the pause comes late
+    # enough that agent 1 is back (only agent 2 is missing in it), and the run goes on long enough after it for
+    # agent 2 to play again; with 120 episodes and the pause at 70 both were missed now and then.
+    episodes = 220
+    pause_at = 100
     rc = run(out, "--agents", "3", "--episodes", str(episodes), "--checkpoint-every", str(every), *QUICK_TIMEOUTS,
              "--fault", "kill_agent:agent=1,at=12,restart_after=0.5",
              "--fault", f"pause_agent:agent=2,at={pause_at},for=3", "--checkpoint-buffer-episodes", "3",
