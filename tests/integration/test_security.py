@@ -52,7 +52,8 @@ from swarm_proto.messages import Action, Control, Params, Ready, Step, Verdict, 
 
 pytestmark = pytest.mark.timeout(300)
 STEPS = 25          # the default episode length
-EPISODES = 200      # 0.1-0.4 s each on loopback: the attack took episodes 2..66 on a quiet machine, 2..26 loaded
+EPISODES = 400      # 0.02-0.4 s each on loopback: the attack took episodes 2..66 on a quiet machine, 2..26 loaded,
+                    # and ran past episode 200 on a fast one (2026-12-24)
 CONTROL_PUTS = 3    # garbage the insider may legitimately put on agent/1/action (counted as 'decode' rejects)
 ROUNDS = 5          # how many times the insider sends each forgery
 BIG_BYTES = 70_000_000   # a put above swarm_proto's 64 MiB cap

@@ -72,9 +72,11 @@ def test_an_agent_killed_from_outside_is_restarted_from_its_checkpoint_and_the_r
     assert resumed % 5 == 0 and 10 <= resumed <= int(crash["episode"]), (resumed, crash)
     agent1 = rows(out / "agent_1.csv")
     episodes1 = [int(r["episode"]) for r in agent1]
-    before = [r for r in agent1 if int(r["episode"]) < killed_at]
-    after = [r for r in agent1 if int(r["episode"]) > int(before[-1]["episode"])]
-    assert before and after, episodes1
+    # the rows before the kill run up to the gap: the agent may have ended an episode or two past killed_at (the
+    # env server's row count) before the signal landed
+    gap = next((k for k in range(1, len(episodes1)) if episodes1[k] != episodes1[k - 1] + 1), len(episodes1))
+    before, after = agent1[:gap], agent1[gap:]
+    assert before and after and int(before[-1]["episode"]) >= killed_at - 1, episodes1
     assert int(after[0]["episode"]) >= max(resumed, int(restart["episode"])), (episodes1, resumed, restart)
     assert [int(r["episode"]) for r in after] == list(range(int(after[0]["episode"]), episodes))
     missed = sorted(set(range(episodes)) - set(episodes1))
