@@ -33,8 +33,11 @@ def test_monitor_serves_the_csv_rows_and_shows_a_killed_agent_dead_within_a_seco
     # long enough that the run is still going when the agent is killed; the test stops it
     with swarm(out, "--agents", str(N), "--episodes", "400", *FAST, "--monitor", str(port),
                "--restart-backoff-s", "60", timeout_s=200) as proc:
+        names = {"env_server", "topology", *(f"agent_{i}" for i in range(N))}
+        # ... and every process's own report in (on a fast machine the agents' rows came before topology's pid)
         state = wait_state(base, lambda s: env_points(s) >= SHOWN and all(
-            len(s["series"].get(f"agent_{i}", {}).get("episode", [])) >= SHOWN for i in range(N)),
+            len(s["series"].get(f"agent_{i}", {}).get("episode", [])) >= SHOWN for i in range(N))
+            and names <= {p["name"] for p in s["processes"] if p.get("pid") is not None},
             proc, 150, f"{SHOWN} episodes on the monitor")
         assert f"monitor: {base}/" in launcher_log(out)
         assert state["run"]["n_agents"] == N and state["run"]["threshold"] == 2.0   # formation's b̄
