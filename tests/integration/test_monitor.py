@@ -37,7 +37,7 @@ def test_monitor_serves_the_csv_rows_and_shows_a_killed_agent_dead_within_a_seco
         # ... and every process's own report in (on a fast machine the agents' rows came before topology's pid)
         state = wait_state(base, lambda s: env_points(s) >= SHOWN and all(
             len(s["series"].get(f"agent_{i}", {}).get("episode", [])) >= SHOWN for i in range(N))
-            and names <= {p["name"] for p in s["processes"] if p.get("pid") is not None},
+            and names <= {p["name"] for p in s.get("processes", []) if p.get("pid") is not None},
             proc, 150, f"{SHOWN} episodes on the monitor")
         assert f"monitor: {base}/" in launcher_log(out)
         assert state["run"]["n_agents"] == N and state["run"]["threshold"] == 2.0   # formation's b̄
