@@ -8,6 +8,9 @@ from agent_node.algorithms import ALGORITHMS, algo
 from agent_node.table2 import SHARED as T2
 from agent_node.table2 import per_task
 
+LAMBDA_UPDATES = ("adam-log", "projected")   # the dual step's rule (lambda_update)
+DUAL_STATES = ("buffer", "start")            # what the dual step compares with b (dual_states)
+
 
 @dataclass
 class LearnerConfig:
@@ -29,12 +32,12 @@ class LearnerConfig:
     lambda_update: str = field(default="adam-log", metadata={
         "help": "the dual step: adam-log (Adam on log λ at l_λ, the Table 2 setting of these runs) or projected "
                 "(Algorithm 1 line 14 as printed: λ ← Π[0, λ_max](λ + l_λ (Q̂_c - b)), a plain step on λ)",
-        "choices": ("adam-log", "projected")})
+        "choices": LAMBDA_UPDATES})
     dual_states: str = field(default="buffer", metadata={
         "help": "what the dual step compares with b: buffer ((15), the Table 2 setting of these runs: Q̂_c over the "
                 "batch's transitions) or start (the batch's episodes' first transitions (s_0, a_0) only, the "
                 "buffer's stand-in for (8)'s s̃ ~ ρ; an ablation)",
-        "choices": ("buffer", "start")})
+        "choices": DUAL_STATES})
     log_alpha_init: float = field(default=T2["log_alpha_0"], metadata={"help": "initial log α_i"})
     target_entropy: float = field(default=T2["H_0"], metadata={"help": "target entropy H_0"})
     buffer_size: int = field(default=T2["B"], metadata={"help": "replay buffer size |B_i| (transitions)"})
@@ -83,9 +86,9 @@ class LearnerConfig:
             raise ValueError("need 1 <= batch_size <= buffer_size")
         if not 0 < self.lambda_max < float("inf") or math.log(self.lambda_max) < self.log_lambda_init:
             raise ValueError("need 0 < lambda_max < inf and log_lambda_init <= log(lambda_max)")
-        if self.lambda_update not in ("adam-log", "projected"):
+        if self.lambda_update not in LAMBDA_UPDATES:
             raise ValueError(f"lambda_update must be adam-log or projected, not {self.lambda_update!r}")
-        if self.dual_states not in ("buffer", "start"):
+        if self.dual_states not in DUAL_STATES:
             raise ValueError(f"dual_states must be buffer or start, not {self.dual_states!r}")
         if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:
             raise ValueError("need 0 < gamma < 1 and 0 <= tau <= 1")

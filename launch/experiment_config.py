@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 from agent_node import table2
+from agent_node.config import DUAL_STATES, LAMBDA_UPDATES
 from launch.common import write_json
 
 TASKS = table2.TASKS
@@ -111,8 +112,8 @@ PARAMS: tuple[Param, ...] = (
 )
 BY_KEY = {p.key: p for p in PARAMS}
 TABLE2_KEYS = tuple(p.key for p in PARAMS[:14])
-CHOICES = {"graph": ("random", "all", "none"), "critic": ("gnn", "mlp"), "lambda_update": ("adam-log", "projected"),
-           "dual_states": ("buffer", "start")}
+CHOICES = {"graph": ("random", "all", "none"), "critic": ("gnn", "mlp"), "lambda_update": LAMBDA_UPDATES,
+           "dual_states": DUAL_STATES}
 # Keys that may differ between a run folder and the grid asking for it: more (or fewer) episodes continue or
 # finish the same run; how often it checkpoints does not change what it learns.
 CONTINUABLE = ("M", "checkpoint_every")
