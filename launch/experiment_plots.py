@@ -148,11 +148,43 @@ def seed_counts(groups: dict, task_list: list[str], label: str) -> str:
     return "/".join(str(n) if n else "–" for n in counts) + " seeds"
 
 
+@dataclass(frozen=True)
+class Panel:
+    """One row of a learning-curve figure: a metrics.csv column, its axis label, and the dashed line that each
+    run is held against (``threshold(run)``; none where that is None), named ``name`` on the panel and
+    ``legend`` in the figure's legend."""
+    column: str
+    ylabel: str
+    threshold: Callable[[RunInfo], float | None] | None = None
+    name: str = "b̄"
+    legend: str = "cost threshold b̄ (dashed)"
+    log: bool = False
+
+
+# the paper's Figure 1 layout: the cost above the reward
+COST_AND_RETURN = (Panel("team_cost", "team cost", lambda r: r.threshold), Panel("team_return", "team return"))
+
+
+def dual_panels(b_of: Callable[[RunInfo], float | None]) -> tuple[Panel, Panel]:
+    """The dual variable's figure: λ (log scale) above the cost critics' Q̂_c on the dual step's batches, with
+    ``b_of(run)``, the discounted threshold that λ's step compares Q̂_c with, dashed."""
+    return (Panel("lambda_mean", "λ (agents' mean)", log=True),
+            Panel("qc_mean_mean", "Q̂_c on the dual step's batches", b_of, "b",
+                  "discounted threshold b that λ's step compares Q̂_c with (dashed)"))
+
+
+def _has_column(run: RunInfo, column: str) -> bool:
+    values = run.metrics.get(column)
+    return values is not None and bool(np.isfinite(np.asarray(values, dtype=float)).any())
+
+
 def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None = None, title: str = "",
                            names: Mapping[str, str] | None = None, tasks: Iterable[str] | None = None,
-                           key: Callable[[RunInfo], str] | None = None):
-    """The matplotlib Figure: one column per task, cost panel above reward panel, one line per label
-    (``algo[+variant]``), or per ``key(run)``. ``names`` maps a line's label or key to what the legend shows."""
+                           key: Callable[[RunInfo], str] | None = None,
+                           panels: tuple[Panel, ...] = COST_AND_RETURN):
+    """The matplotlib Figure: one column per task, one row per panel (by default the cost above the reward), one
+    line per label (``algo[+variant]``), or per ``key(run)``. ``names`` maps a line's label or key to what the
+    legend shows. A run without a panel's column is left out of that panel."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -175,38 +207,53 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
             spare = spare or [f"C{k}" for k in range(10)]
     shown = {lab: (names or {}).get(lab) or (lab if key else pretty_label(
         next(r for t in task_list for r in groups[t].get(lab, [])))) for lab in labels}
-    width = max(4.6 * len(task_list), 7.5)
-    fig, axes = plt.subplots(2, len(task_list), figsize=(width, 6.8), squeeze=False)
+    width, height = max(4.6 * len(task_list), 7.5), 3.4 * len(panels)
+    fig, axes = plt.subplots(len(panels), len(task_list), figsize=(width, height), squeeze=False)
     windows: set[int] = set()
     for col, task in enumerate(task_list):
-        ax_c, ax_r = axes[0, col], axes[1, col]
-        thresholds: dict[str, float] = {}
-        for lab, seeds in groups[task].items():
-            n_min = min(len(r.metrics["episode"]) for r in seeds)
-            window = smooth_window or default_window(n_min)
-            windows.add(window)
-            for ax, column in ((ax_c, "team_cost"), (ax_r, "team_return")):
-                ep, mean, std = seed_band(seeds, column, window)
+        for row, panel in enumerate(panels):
+            ax = axes[row, col]
+            thresholds: dict[str, float] = {}
+            plotted: list[np.ndarray] = []
+            for lab, all_seeds in groups[task].items():
+                seeds = [r for r in all_seeds if _has_column(r, panel.column)]
+                if not seeds:
+                    continue
+                n_min = min(len(r.metrics["episode"]) for r in seeds)
+                window = smooth_window or default_window(n_min)
+                windows.add(window)
+                ep, mean, std = seed_band(seeds, panel.column, window)
+                plotted.append(mean)
                 ax.plot(ep, mean, color=colours[lab], lw=1.8)
                 ax.fill_between(ep, mean - std, mean + std, color=colours[lab], alpha=0.2, lw=0)
-            thr = {r.threshold for r in seeds if r.threshold is not None}
-            if thr:
-                thresholds[lab] = max(thr)
-        if len(set(thresholds.values())) == 1:
-            value = next(iter(thresholds.values()))
-            ax_c.axhline(value, color="k", ls="--", lw=1.2, label=f"threshold b̄ = {value:g}")
-        else:   # a threshold sweep: each line's own b̄, in its colour
-            for lab, value in thresholds.items():
-                ax_c.axhline(value, color=colours[lab], ls="--", lw=1.2, label=f"b̄ = {value:g}")
-        ax_c.set_title(TASK_NAMES.get(task, task))
-        ax_c.set_ylabel("team cost")
-        ax_r.set_ylabel("team return")
-        ax_r.set_xlabel("episode")
-        for ax in (ax_c, ax_r):
+                thr = {v for v in map(panel.threshold, seeds) if v is not None} if panel.threshold else set()
+                if thr:
+                    thresholds[lab] = max(thr)
+            if len(set(thresholds.values())) == 1:
+                value = next(iter(thresholds.values()))
+                ax.axhline(value, color="k", ls="--", lw=1.2, label=f"threshold {panel.name} = {value:.4g}")
+            else:   # a threshold sweep: each line's own threshold, in its colour
+                for lab, value in thresholds.items():
+                    ax.axhline(value, color=colours[lab], ls="--", lw=1.2, label=f"{panel.name} = {value:.4g}")
+            if not plotted:
+                ax.text(0.5, 0.5, f"no {panel.column} in these runs' metrics", ha="center", va="center",
+                        transform=ax.transAxes, color="0.4")
+                ax.set_xticks([])
+                ax.set_yticks([])
+            elif panel.log:
+                ax.set_yscale("log")
+                values = np.concatenate(plotted)
+                lo, hi = np.nanmin(values[values > 0]), np.nanmax(values)
+                if hi / lo < 4:   # a flat line (a held λ): a span around it that shows a labelled tick
+                    mid = np.sqrt(lo * hi)
+                    ax.set_ylim(mid / 2.5, mid * 2.5)
+            ax.set_ylabel(panel.ylabel)
             ax.grid(alpha=0.3)
+        axes[0, col].set_title(TASK_NAMES.get(task, task))
+        axes[-1, col].set_xlabel("episode")
     counted = {lab: seed_counts(groups, task_list, lab) for lab in labels}
     handles = [Line2D([], [], color=colours[lab], lw=2, label=f"{shown[lab]} ({counted[lab]})") for lab in labels]
-    handles.append(Line2D([], [], color="k", ls="--", lw=1.2, label="cost threshold b̄ (dashed)"))
+    handles += [Line2D([], [], color="k", ls="--", lw=1.2, label=p.legend) for p in panels if p.threshold]
     longest = max(len(h.get_label()) for h in handles)
     ncol = max(1, min(len(handles), int(width * 72 / (longest * 5.6 + 40))))   # legend entries in points
     fig.legend(handles=handles, loc="lower center", ncol=ncol, fontsize=9, frameon=False)
@@ -216,7 +263,7 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
     fig.suptitle((title or "Learning curves") + f"\nmean ± std over seeds of the per-seed moving average "
                  f"over {smoothing} episode{'s' if smoothing != '1' else ''}"
                  + ("; a/b/c seeds: per panel, left to right" if per_panel else ""), fontsize=11)
-    fig.tight_layout(rect=(0, 0.035 * n_rows + 0.01, 1, 1))
+    fig.tight_layout(rect=(0, (0.035 * n_rows + 0.01) * 6.8 / height, 1, 1))   # the legend's rows, in inches
     return fig
 
 

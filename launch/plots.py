@@ -25,13 +25,19 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
 
 
 def smooth(y: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average (the first points average what there is)."""
+    """Trailing moving average of the finite values (the first points average what there is; a window without
+    any finite value is NaN: a column such as Q̂_c is empty until the first gradient step)."""
     if window <= 1 or len(y) == 0:
         return y
-    c = np.cumsum(np.insert(np.nan_to_num(y), 0, 0.0))
+    y = np.asarray(y, dtype=float)
+    finite = np.isfinite(y)
+    c = np.cumsum(np.insert(np.where(finite, y, 0.0), 0, 0.0))
+    k = np.cumsum(np.insert(finite, 0, False).astype(np.int64))
     n = np.arange(1, len(y) + 1)
     lo = np.maximum(0, n - window)
-    return (c[n] - c[lo]) / (n - lo)
+    count = k[n] - k[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, (c[n] - c[lo]) / np.maximum(count, 1), np.nan)
 
 
 def plot_run(metrics_csv: Path, out_png: Path, threshold: float | None, title: str = "") -> Path:

@@ -58,8 +58,8 @@ from launch.common import machine
 from launch.csv_store import copy_csv_rounded, csv_exists, find_csv
 from launch.experiment.summary import evaluation_outdated
 from launch.experiment_config import TASKS
-from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, find_runs, learning_curves, plot_figure1,
-                                    variant_label)
+from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, dual_panels, find_runs, learning_curves,
+                                    plot_figure1, variant_label)
 from launch.plots import read_metrics
 from swarm_proto.config import cost_threshold
 
@@ -357,6 +357,17 @@ def dual_threshold(run) -> float | None:
     return discounted_threshold(float(b_bar), float(learner["gamma"]), int(run_cfg["episode_length"]))
 
 
+def lambda_curves(runs: list, out_png: Path, what: str, smooth_window: int | None = None) -> Path:
+    """The dual variable of the runs that learn λ: λ over the episodes, and, where metrics.csv has it, the cost
+    critics' Q̂_c on the dual step's batches against b (λ rises while Q̂_c is above b, falls while below)."""
+    panels = dual_panels(dual_threshold)
+    if not any(np.isfinite(np.asarray(r.metrics.get(panels[1].column, [np.nan]), dtype=float)).any()
+               for r in runs):
+        panels = panels[:1]
+    return learning_curves(runs, out_png, smooth_window=smooth_window, panels=panels,
+                           title=f"{what}: the dual variable λ and the estimate its step tests (mean ± std over seeds)")
+
+
 def span_rows(runs: list) -> list[dict]:
     """Per run: the mean cost and return over each tenth of its episodes, the lowest and the highest moving mean of
     its cost over ``window`` episodes and the episodes those windows start at, how fast log λ moved, per
@@ -506,6 +517,11 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
             else:
                 learning_curves(runs, results / f"{folder.name}.png", smooth_window=smooth_window,
                                 title=f"results/{folder.name} (mean ± std over seeds)")
+            dual = [r for r in runs if learns_lambda(r)]
+            if dual:
+                dual_png = results / f"{folder.name}_lambda.png"
+                lambda_curves(dual, dual_png, f"results/{folder.name}", smooth_window)
+                say(f"{dual_png}: λ and Q̂_c of {len(dual)} runs")
             summary[folder.name] = rows
             text = replace_block(text, folder.name, runs_markdown(rows))
             if f"<!-- generated:{folder.name}_spans -->" in text:   # asked for by its marker in the README

@@ -356,6 +356,14 @@ def test_the_plot_has_cost_and_reward_panels_one_line_per_algorithm_and_the_thre
     np.testing.assert_allclose(curves[0].get_ydata(), expected)
 
 
+def test_the_moving_average_skips_empty_entries():
+    # trailing window of 2 over [nan, nan, 1, 3, nan, 5]: nan, nan, 1, (1 + 3) / 2, 3, 5
+    out = plots.smooth(np.array([np.nan, np.nan, 1.0, 3.0, np.nan, 5.0]), 2)
+    assert np.isnan(out[:2]).all()
+    np.testing.assert_allclose(out[2:], [1.0, 2.0, 3.0, 5.0])
+    np.testing.assert_allclose(plots.smooth(np.array([4.0, 2.0, 6.0]), 5), [4.0, 3.0, 4.0])
+
+
 def test_a_threshold_sweep_draws_each_runs_threshold(tmp_path):
     dirs = []
     for b in (0.0, 2.0, 5.0):

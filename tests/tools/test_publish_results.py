@@ -12,7 +12,10 @@ from pathlib import Path
 import pytest
 
 from launch.csv_store import open_csv
-from launch.publish_results import collect, main, report
+import numpy as np
+
+from launch.experiment_plots import dual_panels, figure_learning_curves, find_runs
+from launch.publish_results import collect, dual_threshold, learns_lambda, main, report
 from launch.toy_study import COLUMNS
 
 pytestmark = pytest.mark.timeout(120)
@@ -134,8 +137,9 @@ def test_collect_then_report_from_the_copies_alone(tmp_path):
             in text.split("<!-- generated:fig1_eval -->")[1])
     assert ("| Formation | DPDAC-ER | 2 (1 sampled) | -8.00 ± 0.00 | 3.000 ± 0.000 | 2 | 1.50 ± 0.50 | -2 | "
             "0.75 ± 0.25 | 0.25 ± 0.00 | 0.500 ± 0.000 |" in text.split("<!-- generated:fig1_eval -->")[1]), text
-    for png in ("fig1.png", "fig1_20k.png", "fig3.png"):   # each fig1* folder its own plot
+    for png in ("fig1.png", "fig1_20k.png", "fig3.png", "fig1_lambda.png"):   # each fig1* folder its own plot
         assert (results / png).stat().st_size > 20_000
+    assert not (results / "fig1_20k_lambda.png").exists()     # DAC-ER alone: no λ to plot
     assert [r["algo"] for r in summary["fig1_20k"]] == ["dac-er"] and len(summary["fig1"]) == 2
     assert report(results, say=lambda *_: None) == summary and (results / "README.md").read_text() == text
 
@@ -240,6 +244,39 @@ def test_the_spans_table_shows_the_cost_critics_estimate_against_b_where_metrics
     text = (results / "README.md").read_text()
     assert "| | | | Q̂_c (b = 1.156) | n/a | n/a | 1.125 | 1.625 | 2.125 |" in text
     assert text.count("Q̂_c (b =") == 1 and "the dual step's batches" in text
+
+
+def test_the_lambda_figure_plots_lambda_and_the_cost_critics_estimate_against_b(tmp_path):
+    results = tmp_path / "results"
+    d = fake_run(results / "ablation", "formation", "dpdac-er", 0, 20, 0.0, 3.0)
+    (d / "config.json").write_text(json.dumps({"run": {"task": "formation", "seed": 0, "episode_length": 25},
+                                               "learner": {"gamma": 0.95, "cost_threshold": 2.0}}))
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean", "qc_mean_mean"])
+        for e in range(20):
+            w.writerow([e, e, 3.0, 0.5, 1.5 + 0.1 * e, "" if e < 4 else e / 4])
+    fake_run(results / "ablation", "aggregation", "masac-lag", 0, 20, 0.0, 1.0)   # no Q̂_c column
+    fake_run(results / "ablation", "aggregation", "dac-er", 0, 20, 0.0, 1.0)      # no λ
+    report(results, say=lambda *_: None)
+    assert (results / "ablation_lambda.png").stat().st_size > 20_000
+    runs = [r for r in find_runs([results / "ablation"]) if learns_lambda(r)]
+    assert sorted(r.algo for r in runs) == ["dpdac-er", "masac-lag"]
+    fig = figure_learning_curves(runs, smooth_window=1, panels=dual_panels(dual_threshold))
+    (lam_agg, lam_form), (qc_agg, qc_form) = np.asarray(fig.axes).reshape(2, 2)
+    assert lam_form.get_yscale() == "log" and lam_form.get_ylabel().startswith("λ")
+    (line,) = lam_form.lines
+    np.testing.assert_allclose(line.get_ydata(), [1.5 + 0.1 * e for e in range(20)])
+    # the Q̂_c panel: the estimate from episode 4 on, and b = (1 - 0.95^25) 2 / (0.05 * 25) dashed
+    curve, b_line = qc_form.lines
+    np.testing.assert_allclose(curve.get_ydata()[4:], [e / 4 for e in range(4, 20)])
+    assert np.isnan(curve.get_ydata()[:4]).all()
+    assert b_line.get_linestyle() == "--" and b_line.get_ydata()[0] == pytest.approx(1.1562, abs=1e-4)
+    # Aggregation's MASAC-Lag run has λ but no Q̂_c: its panel says so instead of drawing nothing
+    assert len(lam_agg.lines) == 1 and not qc_agg.lines
+    assert "no qc_mean_mean" in qc_agg.texts[0].get_text()
+    legend = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert legend[-1].startswith("discounted threshold b")
 
 
 def test_runs_of_several_tasks_get_a_table_per_task(tmp_path):
