@@ -19,6 +19,8 @@ running) is skipped with a line saying so; ``--partial`` copies it, and the tabl
     fig1.png        Figure 1 style: per task a cost panel (threshold dashed) above a return panel, one line per
                     algorithm, mean ± std over seeds (launch/experiment_plots.py); likewise <name>.png for every
                     other folder of run folders in results/ (e.g. results/ablation_targets/)
+    fig1_lambda.png where a folder's runs learn λ, <name>_lambda.png: λ (log scale) above the cost critics' Q̂_c
+                    that λ's step tests, with b dashed, for the runs whose metrics.csv has it
     fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv.xz, launch/toy_study.py)
     summary.json    the numbers of the tables below
     README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1`` and the
