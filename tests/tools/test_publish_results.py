@@ -221,17 +221,24 @@ def test_the_spans_table_of_a_folder_whose_readme_asks_for_it(tmp_path):
     assert "generated:fig1_spans" not in text
 
 
-def test_the_spans_table_shows_the_cost_critics_estimate_against_b_where_metrics_have_it(tmp_path):
-    # 20 episodes, tenths of 2: no dual step over episodes 0-3 (buffer filling), then Q̂_c = episode / 4
-    results = tmp_path / "results"
-    d = fake_run(results / "fig1_20k", "formation", "dpdac-er", 0, 20, 0.0, 3.0)
+def qc_run(grid: Path, lam) -> Path:
+    """A 20-episode Formation DPDAC-ER run (cost 3, return = episode) whose metrics have Q̂_c: none over episodes
+    0-3 (the buffer filling), then episode / 4; λ at episode e is lam(e); γ = 0.95, T = 25, b̄ = 2."""
+    d = fake_run(grid, "formation", "dpdac-er", 0, 20, 0.0, 3.0)
     (d / "config.json").write_text(json.dumps({"run": {"task": "formation", "seed": 0, "episode_length": 25},
                                                "learner": {"gamma": 0.95, "cost_threshold": 2.0}}))
     with open(d / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean", "qc_mean_mean"])
         for e in range(20):
-            w.writerow([e, e, 3.0, 0.5, 1.65, "" if e < 4 else e / 4])
+            w.writerow([e, e, 3.0, 0.5, lam(e), "" if e < 4 else e / 4])
+    return d
+
+
+def test_the_spans_table_shows_the_cost_critics_estimate_against_b_where_metrics_have_it(tmp_path):
+    # 20 episodes, tenths of 2: no dual step over episodes 0-3 (buffer filling), then Q̂_c = episode / 4
+    results = tmp_path / "results"
+    qc_run(results / "fig1_20k", lambda e: 1.65)
     fake_run(results / "fig1_20k", "aggregation", "masac-lag", 0, 20, 0.0, 1.0)   # a run from before the column
     (results / "README.md").write_text("# R\n\n<!-- generated:fig1_20k_spans -->\n<!-- end:fig1_20k_spans -->\n")
     rows = {r["task"]: r for r in report(results, say=lambda *_: None)["fig1_20k_spans"]}
@@ -248,14 +255,7 @@ def test_the_spans_table_shows_the_cost_critics_estimate_against_b_where_metrics
 
 def test_the_lambda_figure_plots_lambda_and_the_cost_critics_estimate_against_b(tmp_path):
     results = tmp_path / "results"
-    d = fake_run(results / "ablation", "formation", "dpdac-er", 0, 20, 0.0, 3.0)
-    (d / "config.json").write_text(json.dumps({"run": {"task": "formation", "seed": 0, "episode_length": 25},
-                                               "learner": {"gamma": 0.95, "cost_threshold": 2.0}}))
-    with open(d / "metrics.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["episode", "team_return", "team_cost", "episode_s", "lambda_mean", "qc_mean_mean"])
-        for e in range(20):
-            w.writerow([e, e, 3.0, 0.5, 1.5 + 0.1 * e, "" if e < 4 else e / 4])
+    qc_run(results / "ablation", lambda e: 1.5 + 0.1 * e)
     fake_run(results / "ablation", "aggregation", "masac-lag", 0, 20, 0.0, 1.0)   # no Q̂_c column
     fake_run(results / "ablation", "aggregation", "dac-er", 0, 20, 0.0, 1.0)      # no λ
     report(results, say=lambda *_: None)
