@@ -367,7 +367,7 @@ def lambda_curves(runs: list, out_png: Path, what: str, smooth_window: int | Non
                for r in runs):
         panels = panels[:1]
     return learning_curves(runs, out_png, smooth_window=smooth_window, panels=panels,
-                           title=f"{what}: the dual variable λ and the estimate its step tests (mean ± std over seeds)")
+                           title=f"{what}: λ and the Q̂_c its step tests")
 
 
 def span_rows(runs: list) -> list[dict]:
