@@ -173,7 +173,8 @@ def dual_panels(b_of: Callable[[RunInfo], float | None]) -> tuple[Panel, Panel]:
                   "discounted threshold b that λ's step compares Q̂_c with (dashed)"))
 
 
-def _has_column(run: RunInfo, column: str) -> bool:
+def has_column(run: RunInfo, column: str) -> bool:
+    """Whether the run's metrics have the column with at least one finite value."""
     values = run.metrics.get(column)
     return values is not None and bool(np.isfinite(np.asarray(values, dtype=float)).any())
 
@@ -216,7 +217,7 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
             thresholds: dict[str, float] = {}
             plotted: list[np.ndarray] = []
             for lab, all_seeds in groups[task].items():
-                seeds = [r for r in all_seeds if _has_column(r, panel.column)]
+                seeds = [r for r in all_seeds if has_column(r, panel.column)]
                 if not seeds:
                     continue
                 n_min = min(len(r.metrics["episode"]) for r in seeds)
@@ -243,7 +244,8 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
             elif panel.log:
                 ax.set_yscale("log")
                 values = np.concatenate(plotted)
-                lo, hi = np.nanmin(values[values > 0]), np.nanmax(values)
+                values = values[np.isfinite(values) & (values > 0)]
+                lo, hi = (values.min(), values.max()) if values.size else (1.0, 1.0)
                 if hi / lo < 4:   # a flat line (a held λ): a span around it that shows a labelled tick
                     mid = np.sqrt(lo * hi)
                     ax.set_ylim(mid / 2.5, mid * 2.5)

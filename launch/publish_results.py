@@ -60,8 +60,8 @@ from launch.common import machine
 from launch.csv_store import copy_csv_rounded, csv_exists, find_csv
 from launch.experiment.summary import evaluation_outdated
 from launch.experiment_config import TASKS
-from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, dual_panels, find_runs, learning_curves,
-                                    plot_figure1, variant_label)
+from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, dual_panels, find_runs, has_column,
+                                    learning_curves, plot_figure1, variant_label)
 from launch.plots import read_metrics
 from swarm_proto.config import cost_threshold
 
@@ -363,8 +363,7 @@ def lambda_curves(runs: list, out_png: Path, what: str, smooth_window: int | Non
     """The dual variable of the runs that learn λ: λ over the episodes, and, where metrics.csv has it, the cost
     critics' Q̂_c on the dual step's batches against b (λ rises while Q̂_c is above b, falls while below)."""
     panels = dual_panels(dual_threshold)
-    if not any(np.isfinite(np.asarray(r.metrics.get(panels[1].column, [np.nan]), dtype=float)).any()
-               for r in runs):
+    if not any(has_column(r, panels[1].column) for r in runs):
         panels = panels[:1]
     return learning_curves(runs, out_png, smooth_window=smooth_window, panels=panels,
                            title=f"{what}: λ and the Q̂_c its step tests")
