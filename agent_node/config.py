@@ -87,9 +87,9 @@ class LearnerConfig:
         if not 0 < self.lambda_max < float("inf") or math.log(self.lambda_max) < self.log_lambda_init:
             raise ValueError("need 0 < lambda_max < inf and log_lambda_init <= log(lambda_max)")
         if self.lambda_update not in LAMBDA_UPDATES:
-            raise ValueError(f"lambda_update must be adam-log or projected, not {self.lambda_update!r}")
+            raise ValueError(f"lambda_update must be {' or '.join(LAMBDA_UPDATES)}, not {self.lambda_update!r}")
         if self.dual_states not in DUAL_STATES:
-            raise ValueError(f"dual_states must be buffer or start, not {self.dual_states!r}")
+            raise ValueError(f"dual_states must be {' or '.join(DUAL_STATES)}, not {self.dual_states!r}")
         if not 0 < self.gamma < 1 or not 0 <= self.tau <= 1:
             raise ValueError("need 0 < gamma < 1 and 0 <= tau <= 1")
         if not (0 <= self.max_param_distance < float("inf") and 0 <= self.robust_clip < float("inf")):

@@ -36,8 +36,7 @@ def smooth(y: np.ndarray, window: int) -> np.ndarray:
     n = np.arange(1, len(y) + 1)
     lo = np.maximum(0, n - window)
     count = k[n] - k[lo]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, (c[n] - c[lo]) / np.maximum(count, 1), np.nan)
+    return np.where(count > 0, (c[n] - c[lo]) / np.maximum(count, 1), np.nan)
 
 
 def plot_run(metrics_csv: Path, out_png: Path, threshold: float | None, title: str = "") -> Path:
