@@ -242,8 +242,8 @@ def to_flags(cfg: Mapping[str, Any]) -> list[str]:
     flags = ["--task", cfg["task"]]
     for p in PARAMS:
         value = cfg[p.key]
-        if (p.key in ("w", "task_kwargs") and not value) or (p.key in ("lambda_update", "dual_states") and value == p.default):
-            continue   # run_swarm's defaults; it takes a non-zero shaping weight only with dac-er-shaped
+        if p.default is not None and value == p.default:
+            continue   # an optional key at its default: run_swarm's own default is the same value (tested)
         flags += [p.flag, repr(value) if isinstance(value, float) else str(value)]
     return flags
 

@@ -86,15 +86,20 @@ def test_the_flags_give_run_swarm_exactly_the_config(tmp_path):
     assert (learner.buffer_size, learner.batch_size, learner.hidden, learner.critic, learner.gradient_steps) == (
         500000, 32, 128, "gnn", 1)
     assert (topo.graph, topo.density) == ("random", 0.4)
-    assert learner.lambda_update == "adam-log" and "--lambda-update" not in to_flags(cfg)   # a default stays off
-    assert learner.dual_states == "buffer" and "--dual-states" not in to_flags(cfg)
+    # an optional key at its default stays off the command line, and run_swarm's own default is the same value
+    optional = {p.flag for p in PARAMS if p.default is not None}
+    assert len(optional) == 5 and not optional & set(to_flags(cfg))
+    assert (learner.shaping_weight, learner.checkpoint_every, learner.lambda_update, learner.dual_states) == (
+        0.0, 50, "adam-log", "buffer")
+    assert sections["env"].task_kwargs == ""
     # every key of the table reaches run_swarm as its flag
-    flags = to_flags(load_config("formation", overrides={"w": 2.0, "task_kwargs": "max_cycles=25",
+    flags = to_flags(load_config("formation", overrides={"w": 2.0, "task_kwargs": "max_cycles=25", "checkpoint_every": 7,
                                                          "lambda_update": "projected", "dual_states": "start"}))
     assert {p.flag for p in PARAMS} <= set(flags)
     _, sections = parse_args([*flags, "--algo", "dac-er-shaped", "--out", str(tmp_path / "s")])
     assert sections["learner"].lambda_update == "projected" and sections["learner"].shaping_weight == 2.0
-    assert sections["learner"].dual_states == "start"
+    assert sections["learner"].dual_states == "start" and sections["learner"].checkpoint_every == 7
+    assert sections["env"].task_kwargs == "max_cycles=25"
 
 
 def test_an_unknown_key_in_a_file_is_an_error_naming_it(tmp_path):
