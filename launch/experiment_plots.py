@@ -185,7 +185,8 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
                            panels: tuple[Panel, ...] = COST_AND_RETURN):
     """The matplotlib Figure: one column per task, one row per panel (by default the cost above the reward), one
     line per label (``algo[+variant]``), or per ``key(run)``. ``names`` maps a line's label or key to what the
-    legend shows. A run without a panel's column is left out of that panel."""
+    legend shows. A run without a panel's column is left out of that panel, which then names the lines drawn from
+    only some of their seeds."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -216,10 +217,13 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
             ax = axes[row, col]
             thresholds: dict[str, float] = {}
             plotted: list[np.ndarray] = []
+            partial: list[str] = []   # lines drawn from only some of their seeds (the others lack the column)
             for lab, all_seeds in groups[task].items():
                 seeds = [r for r in all_seeds if has_column(r, panel.column)]
                 if not seeds:
                     continue
+                if len(seeds) < len(all_seeds):
+                    partial.append(f"{shown[lab]}: {len(seeds)} of {len(all_seeds)} seeds")
                 n_min = min(len(r.metrics["episode"]) for r in seeds)
                 window = smooth_window or default_window(n_min)
                 windows.add(window)
@@ -236,6 +240,10 @@ def figure_learning_curves(runs: Iterable[RunInfo], *, smooth_window: int | None
             else:   # a threshold sweep: each line's own threshold, in its colour
                 for lab, value in thresholds.items():
                     ax.axhline(value, color=colours[lab], ls="--", lw=1.2, label=f"{panel.name} = {value:.4g}")
+            if partial:
+                ax.text(0.98, 0.97, f"{panel.column} in\n" + "\n".join(partial), ha="right", va="top",
+                        transform=ax.transAxes, fontsize=8, color="0.3",
+                        bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
             if not plotted:
                 ax.text(0.5, 0.5, f"no {panel.column} in these runs' metrics", ha="center", va="center",
                         transform=ax.transAxes, color="0.4")

@@ -279,6 +279,17 @@ def test_the_lambda_figure_plots_lambda_and_the_cost_critics_estimate_against_b(
     assert legend[-1].startswith("discounted threshold b")
 
 
+def test_a_panel_names_the_lines_drawn_from_only_some_seeds(tmp_path):
+    runs_dir = tmp_path / "runs"
+    qc_run(runs_dir, lambda e: 1.65)                                              # seed 0 has Q̂_c
+    fake_run(runs_dir, "formation", "dpdac-er", 1, 20, 0.0, 3.0)                 # seed 1 does not
+    fig = figure_learning_curves(find_runs([runs_dir]), smooth_window=1, panels=dual_panels(dual_threshold))
+    lam, qc = fig.axes[:2]
+    assert not lam.texts                                                          # λ: both seeds
+    assert [t.get_text() for t in qc.texts] == ["qc_mean_mean in\nDPDAC-ER: 1 of 2 seeds"]
+    np.testing.assert_allclose(qc.lines[0].get_ydata()[4:], [e / 4 for e in range(4, 20)])   # seed 0's alone
+
+
 def test_runs_of_several_tasks_get_a_table_per_task(tmp_path):
     grid = tmp_path / "runs"
     fake_run(grid, "formation", "dpdac-er", 0, 10, 0.0, 3.0)
