@@ -93,8 +93,9 @@ def test_the_flags_give_run_swarm_exactly_the_config(tmp_path):
         0.0, 50, "adam-log", "buffer")
     assert sections["env"].task_kwargs == ""
     # every key of the table reaches run_swarm as its flag
-    flags = to_flags(load_config("formation", overrides={"w": 2.0, "task_kwargs": "max_cycles=25", "checkpoint_every": 7,
-                                                         "lambda_update": "projected", "dual_states": "start"}))
+    flags = to_flags(load_config("formation", overrides={
+        "w": 2.0, "task_kwargs": "max_cycles=25", "checkpoint_every": 7, "lambda_update": "projected",
+        "dual_states": "start"}))
     assert {p.flag for p in PARAMS} <= set(flags)
     _, sections = parse_args([*flags, "--algo", "dac-er-shaped", "--out", str(tmp_path / "s")])
     assert sections["learner"].lambda_update == "projected" and sections["learner"].shaping_weight == 2.0
