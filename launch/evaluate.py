@@ -166,9 +166,10 @@ class TeamPolicy:
 
 
 def play(policy: TeamPolicy, seed: int, deterministic: bool = True,
-         visited: list[np.ndarray] | None = None) -> tuple[float, float]:
+         visited: list[np.ndarray] | None = None, step_costs_out: list[float] | None = None) -> tuple[float, float]:
     """One episode: (team return, team cost) = mean over agents of each agent's undiscounted sums. Each step's
-    joint observation (N, obs) is appended to ``visited`` when given."""
+    joint observation (N, obs) is appended to ``visited``, and its team cost (the mean over agents) to
+    ``step_costs_out``, when given."""
     env = policy.env
     observations, _ = env.reset(seed=seed)
     names = list(env.possible_agents)
@@ -176,7 +177,10 @@ def play(policy: TeamPolicy, seed: int, deterministic: bool = True,
     while env.agents:
         observations, rewards, _, _, infos = env.step(policy(observations, deterministic, visited))
         returns += step_rewards(rewards, names)
-        costs += step_costs(infos, names)
+        step = np.asarray(step_costs(infos, names), dtype=float)
+        costs += step
+        if step_costs_out is not None:
+            step_costs_out.append(float(step.mean()))
     return float(returns.mean()), float(costs.mean())
 
 

@@ -126,12 +126,29 @@ def test_a_missing_checkpoint_is_one_line_and_exit_status_2(trained, tmp_path):
     broken = tmp_path / "broken"
     shutil.copytree(trained, broken)
     (broken / "checkpoints" / "agent_1.pt").unlink()
-    for name, extra in (("evaluate.py", []), ("render.py", ["--out", tmp_path / "x.gif"])):
+    for name, extra in (("evaluate.py", []), ("render.py", ["--out", tmp_path / "x.gif"]),
+                        ("cost_profile.py", ["--episodes", "2"])):
         done = tool(name, broken, *extra)
         assert done.returncode == 2, (name, done.stdout, done.stderr)
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and "agent_1.pt" in lines[0], (name, done.stderr)
     assert not (tmp_path / "x.gif").exists()
+
+
+def test_the_cost_profile_is_of_the_sampled_episodes_that_evaluate_plays(trained):
+    from launch.cost_profile import profile
+    from launch.evaluate import evaluate_run
+    T = json.loads((trained / "config.json").read_text())["run"]["episode_length"]
+    _, per_step = profile(trained, 3)
+    assert per_step.shape == (3, T) and (per_step >= 0).all()
+    # each episode's steps add up to the team cost evaluate.py --sampled reports for the same seed and noise
+    sampled = evaluate_run(trained, 3, write=False, sampled=True)["sampled"]
+    np.testing.assert_allclose(per_step.sum(axis=1), sampled["costs"], rtol=1e-9)
+    done = tool("cost_profile.py", trained, "--episodes", "3")
+    assert done.returncode == 0, done.stderr
+    b = (1 - 0.95 ** T) * 2.0 / (0.05 * T)                       # Formation: b̄ = 2, γ = 0.95
+    assert "3 sampled episodes" in done.stdout and f"b = {b:.4f}" in done.stdout, done.stdout
+    assert f"episode cost {per_step.sum(axis=1).mean():.3f}" in done.stdout
 
 
 def grid(out, *extra: str) -> subprocess.CompletedProcess:
