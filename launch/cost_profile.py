@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from agent_node.config import discounted_threshold
 from launch.evaluate import EvalError, TeamPolicy, episode_seed, play
 
 TAIL_STEPS = 5
@@ -49,7 +50,7 @@ def dual_tests(costs: np.ndarray, gamma: float, b_bar: float, tail_steps: int = 
     estimate, and the episode cost at which each would meet b if the profile kept its shape."""
     c = np.asarray(costs, dtype=float)
     T = len(c)
-    b = (1.0 - gamma ** T) * b_bar / ((1.0 - gamma) * T)
+    b = discounted_threshold(b_bar, gamma, T)
     G = cost_to_go(c, gamma, tail_steps)
     even = c.mean() / (1.0 - gamma)
     if even <= 0:
