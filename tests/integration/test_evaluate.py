@@ -149,6 +149,17 @@ def test_the_cost_profile_is_of_the_sampled_episodes_that_evaluate_plays(trained
     b = (1 - 0.95 ** T) * 2.0 / (0.05 * T)                       # Formation: b̄ = 2, γ = 0.95
     assert "3 sampled episodes" in done.stdout and f"b = {b:.4f}" in done.stdout, done.stdout
     assert f"episode cost {per_step.sum(axis=1).mean():.3f}" in done.stdout
+    assert "training episodes" not in done.stdout       # the run has fewer than the default window's 2,000
+    # over a window the run has, the buffer comparison is read from its metrics.csv
+    from launch.cost_profile import older_transitions
+    costs = np.array([float(r["team_cost"]) for r in rows(trained / "metrics.csv")])
+    done = tool("cost_profile.py", trained, "--episodes", "1", "--window", "10")
+    assert done.returncode == 0, done.stderr
+    buffer = json.loads((trained / "config.json").read_text())["learner"]["buffer_size"]
+    old = older_transitions(costs, buffer // T, 10, 0.95)
+    assert (f"last 10 training episodes: the buffer's cost {old['buffer_cost']:.3f} per episode, "
+            f"{old['ratio']:.2f} times theirs ({old['window_cost']:.3f})") in done.stdout, done.stdout
+    assert "(Q̂_c logged at the buffer test's states: " in done.stdout
 
 
 def grid(out, *extra: str) -> subprocess.CompletedProcess:
