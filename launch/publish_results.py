@@ -18,7 +18,9 @@ running) is skipped with a line saying so; ``--partial`` copies it, and the tabl
 
     fig1.png        Figure 1 style: per task a cost panel (threshold dashed) above a return panel, one line per
                     algorithm, mean ± std over seeds (launch/experiment_plots.py); likewise <name>.png for every
-                    other folder of run folders in results/ (e.g. results/ablation_targets/)
+                    other folder of run folders in results/ (e.g. results/ablation_targets/); a folder named
+                    fig6[_...] or fig7[_...] is drawn as Figure 6 (a line and dashed b̄ per threshold) or
+                    Figure 7 (the local-observation runs named by their communication)
     fig1_lambda.png where a folder's runs learn λ, <name>_lambda.png: λ (log scale) above the cost critics' Q̂_c
                     that λ's step tests, with b dashed, for the runs whose metrics.csv has it
     fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv.xz, launch/toy_study.py)
@@ -61,7 +63,8 @@ from launch.csv_store import copy_csv_rounded, csv_exists, find_csv
 from launch.experiment.summary import evaluation_outdated
 from launch.experiment_config import TASKS
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, dual_panels, find_runs, has_column,
-                                    learning_curves, plot_figure1, variant_label)
+                                    learning_curves, plot_figure1, plot_local_observation, plot_thresholds,
+                                    variant_label)
 from launch.plots import read_metrics
 from swarm_proto.config import cost_threshold
 
@@ -504,6 +507,10 @@ def replace_block(text: str, name: str, body: str) -> str:
     return text.rstrip("\n") + f"\n\n{block}\n"
 
 
+# a folder named for one of the paper's figures (its name up to the first "_") is drawn as that figure
+PAPER_FIGURES = {"fig1": plot_figure1, "fig6": plot_thresholds, "fig7": plot_local_observation}
+
+
 def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
     results = Path(results)
     summary: dict = {}
@@ -513,8 +520,9 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
         runs = find_runs([folder])
         rows = run_rows(runs)
         if rows:
-            if folder.name.startswith("fig1"):    # fig1/ (5,000 episodes), fig1_20k/ (the paper's budget)
-                plot_figure1(runs, results / f"{folder.name}.png", smooth_window=smooth_window)
+            figure = PAPER_FIGURES.get(folder.name.split("_")[0])     # fig1/, fig1_20k/, fig6_20k/, ...
+            if figure:
+                figure(runs, results / f"{folder.name}.png", smooth_window=smooth_window)
             else:
                 learning_curves(runs, results / f"{folder.name}.png", smooth_window=smooth_window,
                                 title=f"results/{folder.name} (mean ± std over seeds)")

@@ -306,3 +306,27 @@ def test_runs_of_several_tasks_get_a_table_per_task(tmp_path):
     assert [line.split(" | ")[1] for line in agg.splitlines() if line.startswith("| Aggregation")] == \
         ["DPDAC-ER", "MASAC-Lag"]
     assert "| Formation | DPDAC-ER | 1 | 10 | 9.00 ± 0.00 | 3.000 ± 0.000 | 2 | +1.000 | **no** |" in form
+
+
+def test_a_folder_named_for_figure_6_or_7_is_drawn_as_that_figure(tmp_path):
+    from launch.experiment_plots import plot_local_observation, plot_thresholds
+    grid = tmp_path / "runs"
+    for b_bar, cost in ((0.0, 0.5), (5.0, 4.0)):       # Figure 6: DPDAC-ER on Swapping, b̄ = 0 and 5
+        d = fake_run(grid, "swapping", f"dpdac-er+b_bar={b_bar:g}", 0, 10, 0.0, cost)
+        exp = json.loads((d / "experiment.json").read_text())
+        exp.update(algo="dpdac-er", label=f"dpdac-er+b_bar={b_bar:g}", overrides={"b_bar": b_bar})
+        exp["config"]["b_bar"] = b_bar
+        (d / "experiment.json").write_text(json.dumps(exp))
+    collect([grid], tmp_path / "results" / "fig6_20k", say=lambda *_: None)
+    shutil.copytree(tmp_path / "results" / "fig6_20k", tmp_path / "results" / "fig7_20k")
+    shutil.copytree(tmp_path / "results" / "fig6_20k", tmp_path / "results" / "other")
+    rows = report(tmp_path / "results", say=lambda *_: None)["fig6_20k"]
+    assert [(r["label"], r["cost_threshold"], r["holds"]) for r in rows] == \
+        [("dpdac-er+b_bar=0", 0.0, False), ("dpdac-er+b_bar=5", 5.0, True)]
+    # each PNG is the one its figure's own plot function draws from the same files, and they differ from the
+    # generic learning curves that any other folder gets
+    for name, plot in (("fig6_20k", plot_thresholds), ("fig7_20k", plot_local_observation)):
+        expected = plot(find_runs([tmp_path / "results" / name]), tmp_path / f"{name}_direct.png")
+        assert (tmp_path / "results" / f"{name}.png").read_bytes() == expected.read_bytes(), name
+    pngs = {n: (tmp_path / "results" / f"{n}.png").read_bytes() for n in ("fig6_20k", "fig7_20k", "other")}
+    assert len(set(pngs.values())) == 3
