@@ -8,10 +8,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def episode_slots(capacity: int, episode_length: int) -> int:
+    """How many whole episodes a buffer of ``capacity`` transitions holds (at least one)."""
+    return max(1, capacity // episode_length)
+
+
 class EpisodeReplay:
     def __init__(self, capacity: int, episode_length: int, n_agents: int, obs_dim: int, act_dim: int):
         self.L = episode_length
-        self.slots = max(1, capacity // episode_length)
+        self.slots = episode_slots(capacity, episode_length)
         self.obs = np.zeros((self.slots, self.L + 1, n_agents, obs_dim), np.float32)
         self.act = np.zeros((self.slots, self.L, n_agents, act_dim), np.float32)
         self.reward = np.zeros((self.slots, self.L), np.float32)

@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from agent_node.config import discounted_threshold
+from agent_node.replay import episode_slots
 from launch.csv_store import csv_exists
 from launch.evaluate import EvalError, TeamPolicy, episode_seed, play
 from launch.plots import read_metrics
@@ -121,7 +122,7 @@ def describe(run_dir: Path, policy: TeamPolicy, per_step: np.ndarray, window: in
         if costs[-window:].sum() <= 0:
             lines.append(f"  last {window} training episodes cost nothing: no buffer comparison")
             return "\n".join(lines)
-        old = older_transitions(costs, policy.cfg.buffer_size // T, window, gamma)
+        old = older_transitions(costs, episode_slots(policy.cfg.buffer_size, T), window, gamma)
         line = (f"  last {window} training episodes: the buffer's cost {old['buffer_cost']:.3f} per episode, "
                 f"{old['ratio']:.2f} times theirs ({old['window_cost']:.3f}); its older actions add {old['adds']:+.3f} "
                 f"to the buffer share: {tests['share']['buffer'] + old['adds']:.3f}")
