@@ -19,8 +19,8 @@ running) is skipped with a line saying so; ``--partial`` copies it, and the tabl
     fig1.png        Figure 1 style: per task a cost panel (threshold dashed) above a return panel, one line per
                     algorithm, mean ± std over seeds (launch/experiment_plots.py); likewise <name>.png for every
                     other folder of run folders in results/ (e.g. results/ablation_targets/); a folder named
-                    fig6[_...] or fig7[_...] is drawn as Figure 6 (a line and dashed b̄ per threshold) or
-                    Figure 7 (the local-observation runs named by their communication)
+                    for a figure of launch/figures.py with a plot (fig1[_...], fig5, fig6, fig7, fig8, fig9) is
+                    drawn as that figure, e.g. fig6_20k/ as Figure 6 (a line and dashed b̄ per threshold)
     fig1_lambda.png where a folder's runs learn λ, <name>_lambda.png: λ (log scale) above the cost critics' Q̂_c
                     that λ's step tests, with b dashed, for the runs whose metrics.csv has it
     fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv.xz, launch/toy_study.py)
@@ -63,8 +63,8 @@ from launch.csv_store import copy_csv_rounded, csv_exists, find_csv
 from launch.experiment.summary import evaluation_outdated
 from launch.experiment_config import TASKS
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, dual_panels, find_runs, has_column,
-                                    learning_curves, plot_figure1, plot_local_observation, plot_thresholds,
-                                    variant_label)
+                                    learning_curves, variant_label)
+from launch.figures import FIGURES
 from launch.plots import read_metrics
 from swarm_proto.config import cost_threshold
 
@@ -507,10 +507,6 @@ def replace_block(text: str, name: str, body: str) -> str:
     return text.rstrip("\n") + f"\n\n{block}\n"
 
 
-# a folder named for one of the paper's figures (its name up to the first "_") is drawn as that figure
-PAPER_FIGURES = {"fig1": plot_figure1, "fig6": plot_thresholds, "fig7": plot_local_observation}
-
-
 def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
     results = Path(results)
     summary: dict = {}
@@ -520,9 +516,11 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
         runs = find_runs([folder])
         rows = run_rows(runs)
         if rows:
-            figure = PAPER_FIGURES.get(folder.name.split("_")[0])     # fig1/, fig1_20k/, fig6_20k/, ...
-            if figure:
-                figure(runs, results / f"{folder.name}.png", smooth_window=smooth_window)
+            # a folder named for one of the paper's figures (up to the first "_": fig1/, fig1_20k/, fig6_20k/)
+            # is drawn with that figure's plot in launch/figures.py
+            figure = FIGURES.get(folder.name.split("_")[0])
+            if figure and figure.plot:
+                figure.plot(runs, results / f"{folder.name}.png", smooth_window=smooth_window)
             else:
                 learning_curves(runs, results / f"{folder.name}.png", smooth_window=smooth_window,
                                 title=f"results/{folder.name} (mean ± std over seeds)")
