@@ -42,6 +42,13 @@ running) is skipped with a line saying so; ``--partial`` copies it, and the tabl
 
 "Holds" means the mean over seeds of the final cost is at most b̄, strictly (the margin cost − b̄ is printed
 next to it); the table also counts the seeds whose own final cost is at most b̄. A run that has not done all its episodes is reported with the episodes it did.
+
+``course`` prints, per run folder, the figures the prose beside the tables quotes: the mean cost and return
+per span of episodes, the lowest and highest moving-mean cost and where those windows start, where the
+moving mean first rises above each of ``--levels`` (strictly; a window whose mean equals a level is not
+above it), and the final means and those of the last episodes.
+
+    python -m launch.publish_results course results/fig1_20k/swapping/dac-er --levels 1 5 10
 """
 from __future__ import annotations
 
@@ -448,6 +455,56 @@ def spans_markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+
+
+def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """``m[s]``: the mean of ``values[s : s + window]``, for every start ``s`` with a whole window."""
+    sums = np.concatenate([[0.0], np.cumsum(np.asarray(values, dtype=float))])
+    return (sums[window:] - sums[:-window]) / window
+
+
+def course(run, window: int = LOW_WINDOW, levels: tuple[float, ...] = (), span: int = 2000,
+           last: int = 500) -> dict:
+    """One run's course, for the prose beside the tables: mean cost and return per ``span`` episodes (whole
+    spans only), the lowest and highest mean cost over ``window`` consecutive episodes and where each window
+    starts, the first window start whose mean cost is above each of ``levels`` (None: never), the final means
+    (``tail_mean``) and the means over the last ``last`` episodes."""
+    cost = np.asarray(run.metrics["team_cost"], dtype=float)
+    ret = np.asarray(run.metrics["team_return"], dtype=float)
+    n = len(cost)
+    if n < window or span < 1 or last < 1:
+        raise PublishError(f"{run.path}: {n} episodes, too few for a {window}-episode window "
+                           f"(or span/last below 1)")
+    moving = moving_mean(cost, window)
+    whole = n // span * span
+    exact = np.round(moving, 9)       # a window whose mean is exactly a level is not above it, float noise aside
+    above = {level: (int(np.argmax(exact > level)) if (exact > level).any() else None) for level in levels}
+    return {"path": str(run.path), "task": run.task, "label": run.label, "seed": run.seed, "episodes": n,
+            "span": span, "window": window,
+            "cost_per_span": cost[:whole].reshape(-1, span).mean(1).tolist() if whole else [],
+            "return_per_span": ret[:whole].reshape(-1, span).mean(1).tolist() if whole else [],
+            "low_cost": float(moving.min()), "low_from": int(moving.argmin()),
+            "high_cost": float(moving.max()), "high_from": int(moving.argmax()), "first_above": above,
+            "final_cost": tail_mean(cost), "final_return": tail_mean(ret),
+            "last": min(last, n), "last_cost": float(cost[-last:].mean()), "last_return": float(ret[-last:].mean())}
+
+
+def course_text(c: dict) -> str:
+    lines = [f"{c['path']}: {TASK_NAMES.get(c['task'], c['task'])}, {c['label']}, seed {c['seed']}, "
+             f"{c['episodes']:,} episodes"]
+    if c["cost_per_span"]:
+        lines += [f"  cost per {c['span']:,} episodes:   " + " ".join(f"{v:.2f}" for v in c["cost_per_span"]),
+                  f"  return per {c['span']:,} episodes: " + " ".join(f"{v:.1f}" for v in c["return_per_span"])]
+    w = c["window"]
+    lines.append(f"  {w}-episode mean cost: lowest {c['low_cost']:.3f} from episode {c['low_from']:,}, "
+                 f"highest {c['high_cost']:.3f} from episode {c['high_from']:,}")
+    for level, start in c["first_above"].items():
+        lines.append(f"  first {w}-episode mean cost above {level:g}: "
+                     + ("never" if start is None else f"from episode {start:,}"))
+    lines.append(f"  final (last {TAIL_FRACTION:.0%}): cost {c['final_cost']:.3f}, return {c['final_return']:.2f}; "
+                 f"last {c['last']:,}: cost {c['last_cost']:.3f}, return {c['last_return']:.2f}")
+    return "\n".join(lines)
+
 def load_toy(folder: Path) -> tuple[dict, dict[str, list[dict]]]:
     from launch.toy_study import COLUMNS
     summary = json.loads((folder / "summary.json").read_text())
@@ -568,6 +625,14 @@ def main(argv: list[str] | None = None) -> int:
                    help="record a setting the runs were made with, e.g. mix_targets=false")
     c.add_argument("--partial", action="store_true",
                    help="also copy runs with fewer episodes than planned (they are skipped by default)")
+    k = sub.add_parser("course", help="print runs' courses: cost per span, extreme and level-crossing "
+                                      "moving means, final figures")
+    k.add_argument("runs", nargs="+", type=Path, help="run folders, or folders above them")
+    k.add_argument("--window", type=int, default=LOW_WINDOW, help="moving-mean window (episodes)")
+    k.add_argument("--levels", type=float, nargs="*", default=[], help="cost levels: where the moving mean "
+                                                                        "first rises above each")
+    k.add_argument("--span", type=int, default=2000, help="episodes per span (default 2000)")
+    k.add_argument("--last", type=int, default=500, help="the last episodes to average (default 500)")
     r = sub.add_parser("report", help="regenerate results/ tables and plots from the committed files")
     r.add_argument("results", type=Path, nargs="?", default=ROOT / "results")
     r.add_argument("--smooth", type=int, default=None, help="moving-average window of fig1 (default: a tenth)")
@@ -581,6 +646,12 @@ def main(argv: list[str] | None = None) -> int:
                     raise PublishError(f"--variant {item!r} is not KEY=VALUE")
                 variant[key] = {"true": True, "false": False}.get(value.lower(), value)
             collect(args.sources, args.out, variant=variant, partial=args.partial)
+        elif args.command == "course":
+            runs = find_runs(args.runs)
+            if not runs:
+                raise PublishError(f"no run folders (metrics.csv) below {', '.join(map(str, args.runs))}")
+            for run in runs:
+                print(course_text(course(run, args.window, tuple(args.levels), args.span, args.last)))
         else:
             report(args.results, args.smooth)
     except (PublishError, FileNotFoundError, ValueError) as err:

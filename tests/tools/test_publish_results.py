@@ -330,3 +330,50 @@ def test_a_folder_named_for_figure_6_or_7_is_drawn_as_that_figure(tmp_path):
         assert (tmp_path / "results" / f"{name}.png").read_bytes() == expected.read_bytes(), name
     pngs = {n: (tmp_path / "results" / f"{n}.png").read_bytes() for n in ("fig6_20k", "fig7_20k", "other")}
     assert len(set(pngs.values())) == 3
+
+
+def course_run(grid: Path, costs: list[float], returns: list[float]) -> Path:
+    d = fake_run(grid, "swapping", "dac-er", 0, len(costs), 0.0, 0.0)
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["episode", "team_return", "team_cost"])
+        w.writerows([e, r, c] for e, (r, c) in enumerate(zip(returns, costs)))
+    return d
+
+
+def test_course_by_hand(tmp_path, capsys):
+    from launch.publish_results import course
+    # window 2: moving means 0, 1, 2, 3, 4, 2.5, 1; a mean equal to a level is not above it
+    d = course_run(tmp_path / "g", [0, 0, 2, 2, 4, 4, 1, 1], [-8, -7, -6, -5, -4, -3, -2, -1])
+    c = course(find_runs([d])[0], window=2, levels=(1, 3, 5), span=4, last=3)
+    assert c["cost_per_span"] == [1.0, 2.5] and c["return_per_span"] == [-6.5, -2.5]
+    assert (c["low_cost"], c["low_from"], c["high_cost"], c["high_from"]) == (0.0, 0, 4.0, 4)
+    assert c["first_above"] == {1: 2, 3: 4, 5: None}
+    # the last 10% of 8 episodes is the last one; the last 3: costs 4, 1, 1 and returns -3, -2, -1
+    assert (c["final_cost"], c["final_return"]) == (1.0, -1.0)
+    assert (c["last_cost"], c["last_return"]) == (2.0, -2.0)
+
+    assert main(["course", str(tmp_path / "g"), "--window", "2", "--levels", "1", "5", "--span", "4",
+                 "--last", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "Swapping, dac-er, seed 0, 8 episodes" in out
+    assert "cost per 4 episodes:   1.00 2.50" in out
+    assert "first 2-episode mean cost above 1: from episode 2" in out
+    assert "first 2-episode mean cost above 5: never" in out
+    assert "last 3: cost 2.000, return -2.00" in out
+
+
+def test_course_ignores_float_noise_at_a_level(tmp_path):
+    from launch.publish_results import course
+    # (0.1 + 0.2) / 2 is 0.15000000000000002 in floats: not above 0.15; the next window, 0.25, is
+    d = course_run(tmp_path / "g", [0.1, 0.2, 0.3, 0.3], [0.0] * 4)
+    assert course(find_runs([d])[0], window=2, levels=(0.15,), span=2)["first_above"] == {0.15: 1}
+
+
+def test_course_of_a_run_shorter_than_its_window_is_a_one_line_error(tmp_path, capsys):
+    course_run(tmp_path / "g", [1.0, 2.0], [0.0, 0.0])
+    assert main(["course", str(tmp_path / "g"), "--window", "5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "2 episodes, too few for a 5-episode window" in err[0]
+    assert main(["course", str(tmp_path / "nothing")]) == 2
+    assert "no run folders" in capsys.readouterr().err
