@@ -379,6 +379,12 @@ def lambda_curves(runs: list, out_png: Path, what: str, smooth_window: int | Non
                            title=f"{what}: λ and the Q̂_c its step tests")
 
 
+def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """``m[s]``: the mean of ``values[s : s + window]``, for every start ``s`` with a whole window."""
+    sums = np.concatenate([[0.0], np.cumsum(np.asarray(values, dtype=float))])
+    return (sums[window:] - sums[:-window]) / window
+
+
 def span_rows(runs: list) -> list[dict]:
     """Per run: the mean cost and return over each tenth of its episodes, the lowest and the highest moving mean of
     its cost over ``window`` episodes and the episodes those windows start at, how fast log λ moved, per
@@ -393,8 +399,7 @@ def span_rows(runs: list) -> list[dict]:
         ret = np.asarray(r.metrics["team_return"], dtype=float)
         edges = [round(k * n / SPANS) for k in range(SPANS + 1)]
         window = min(LOW_WINDOW, n // SPANS)
-        sums = np.concatenate([[0.0], np.cumsum(cost)])
-        moving = (sums[window:] - sums[:-window]) / window   # moving[s]: the mean of episodes s .. s + window - 1
+        moving = moving_mean(cost, window)
         low, high = int(np.argmin(moving)), int(np.argmax(moving))
         row = {"task": r.task, "label": r.label, "algo": r.algo, "seed": r.seed, "episodes": n, "edges": edges,
                "cost": [float(cost[a:b].mean()) for a, b in zip(edges, edges[1:])],
@@ -455,14 +460,6 @@ def spans_markdown(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
-
-
-def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
-    """``m[s]``: the mean of ``values[s : s + window]``, for every start ``s`` with a whole window."""
-    sums = np.concatenate([[0.0], np.cumsum(np.asarray(values, dtype=float))])
-    return (sums[window:] - sums[:-window]) / window
-
-
 def course(run, window: int = LOW_WINDOW, levels: tuple[float, ...] = (), span: int = 2000,
            last: int = 500) -> dict:
     """One run's course, for the prose beside the tables: mean cost and return per ``span`` episodes (whole
@@ -472,9 +469,11 @@ def course(run, window: int = LOW_WINDOW, levels: tuple[float, ...] = (), span: 
     cost = np.asarray(run.metrics["team_cost"], dtype=float)
     ret = np.asarray(run.metrics["team_return"], dtype=float)
     n = len(cost)
-    if n < window or span < 1 or last < 1:
-        raise PublishError(f"{run.path}: {n} episodes, too few for a {window}-episode window "
-                           f"(or span/last below 1)")
+    for name, value in (("window", window), ("span", span), ("last", last)):
+        if value < 1:
+            raise PublishError(f"--{name} {value}: must be at least 1")
+    if n < window:
+        raise PublishError(f"{run.path}: {n} episodes, too few for a {window}-episode window")
     moving = moving_mean(cost, window)
     whole = n // span * span
     exact = np.round(moving, 9)       # a window whose mean is exactly a level is not above it, float noise aside
@@ -504,6 +503,7 @@ def course_text(c: dict) -> str:
     lines.append(f"  final (last {TAIL_FRACTION:.0%}): cost {c['final_cost']:.3f}, return {c['final_return']:.2f}; "
                  f"last {c['last']:,}: cost {c['last_cost']:.3f}, return {c['last_return']:.2f}")
     return "\n".join(lines)
+
 
 def load_toy(folder: Path) -> tuple[dict, dict[str, list[dict]]]:
     from launch.toy_study import COLUMNS

@@ -377,3 +377,5 @@ def test_course_of_a_run_shorter_than_its_window_is_a_one_line_error(tmp_path, c
     assert len(err) == 1 and "2 episodes, too few for a 5-episode window" in err[0]
     assert main(["course", str(tmp_path / "nothing")]) == 2
     assert "no run folders" in capsys.readouterr().err
+    assert main(["course", str(tmp_path / "g"), "--span", "0"]) == 2
+    assert "--span 0: must be at least 1" in capsys.readouterr().err
