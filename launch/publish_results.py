@@ -72,7 +72,7 @@ from launch.experiment_config import TASKS
 from launch.experiment_plots import (ALGO_NAMES, TASK_NAMES, dual_panels, find_runs, has_column,
                                     learning_curves, variant_label)
 from launch.figures import FIGURES
-from launch.plots import read_metrics
+from launch.plots import read_metrics, smooth
 from swarm_proto.config import cost_threshold
 
 RUN_FILES = ("metrics.csv", "config.json", "experiment.json")
@@ -380,9 +380,9 @@ def lambda_curves(runs: list, out_png: Path, what: str, smooth_window: int | Non
 
 
 def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
-    """``m[s]``: the mean of ``values[s : s + window]``, for every start ``s`` with a whole window."""
-    sums = np.concatenate([[0.0], np.cumsum(np.asarray(values, dtype=float))])
-    return (sums[window:] - sums[:-window]) / window
+    """``m[s]``: the mean of ``values[s : s + window]``, for every start ``s`` with a whole window (the plots'
+    trailing average, ``launch.plots.smooth``, from its first whole window on)."""
+    return smooth(np.asarray(values, dtype=float), window)[window - 1:]
 
 
 def span_rows(runs: list) -> list[dict]:

@@ -15,7 +15,7 @@ from launch.csv_store import open_csv
 import numpy as np
 
 from launch.experiment_plots import dual_panels, figure_learning_curves, find_runs
-from launch.publish_results import collect, dual_threshold, learns_lambda, main, report
+from launch.publish_results import collect, course, dual_threshold, learns_lambda, main, report
 from launch.toy_study import COLUMNS
 
 pytestmark = pytest.mark.timeout(120)
@@ -342,7 +342,6 @@ def course_run(grid: Path, costs: list[float], returns: list[float]) -> Path:
 
 
 def test_course_by_hand(tmp_path, capsys):
-    from launch.publish_results import course
     # window 2: moving means 0, 1, 2, 3, 4, 2.5, 1; a mean equal to a level is not above it
     d = course_run(tmp_path / "g", [0, 0, 2, 2, 4, 4, 1, 1], [-8, -7, -6, -5, -4, -3, -2, -1])
     c = course(find_runs([d])[0], window=2, levels=(1, 3, 5), span=4, last=3)
@@ -364,7 +363,6 @@ def test_course_by_hand(tmp_path, capsys):
 
 
 def test_course_ignores_float_noise_at_a_level(tmp_path):
-    from launch.publish_results import course
     # (0.1 + 0.2) / 2 is 0.15000000000000002 in floats: not above 0.15; the next window, 0.25, is
     d = course_run(tmp_path / "g", [0.1, 0.2, 0.3, 0.3], [0.0] * 4)
     assert course(find_runs([d])[0], window=2, levels=(0.15,), span=2)["first_above"] == {0.15: 1}
