@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import shutil
 import sys
@@ -650,8 +651,15 @@ def main(argv: list[str] | None = None) -> int:
             runs = find_runs(args.runs)
             if not runs:
                 raise PublishError(f"no run folders (metrics.csv) below {', '.join(map(str, args.runs))}")
-            for run in runs:
-                print(course_text(course(run, args.window, tuple(args.levels), args.span, args.last)))
+            try:
+                for run in runs:
+                    print(course_text(course(run, args.window, tuple(args.levels), args.span, args.last)))
+                sys.stdout.flush()
+            except BrokenPipeError:
+                # the reader went away (`course ... | head`): stop quietly, and point stdout at /dev/null
+                # so the interpreter's own flush at exit does not raise a second time
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+                return 1
         else:
             report(args.results, args.smooth)
     except (PublishError, FileNotFoundError, ValueError) as err:

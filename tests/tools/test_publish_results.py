@@ -7,6 +7,8 @@ import json
 import math
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -377,3 +379,17 @@ def test_course_of_a_run_shorter_than_its_window_is_a_one_line_error(tmp_path, c
     assert "no run folders" in capsys.readouterr().err
     assert main(["course", str(tmp_path / "g"), "--span", "0"]) == 2
     assert "--span 0: must be at least 1" in capsys.readouterr().err
+
+
+def test_course_into_a_closed_pipe_stops_without_a_traceback(tmp_path):
+    # `course ... | head` closes the pipe early: the reader here closes it before a line is written
+    course_run(tmp_path / "g", [1.0, 2.0, 3.0, 4.0], [0.0] * 4)
+    proc = subprocess.Popen([sys.executable, "-m", "launch.publish_results", "course", str(tmp_path / "g"),
+                             "--window", "2", "--span", "2"], cwd=Path(__file__).resolve().parents[2], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()
+    try:
+        _, err = proc.communicate(timeout=100)
+    finally:
+        proc.kill()
+    assert err == "" and proc.returncode == 1
