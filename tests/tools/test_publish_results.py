@@ -385,8 +385,8 @@ def test_course_into_a_closed_pipe_stops_without_a_traceback(tmp_path):
     # `course ... | head` closes the pipe early: the reader here closes it before a line is written
     course_run(tmp_path / "g", [1.0, 2.0, 3.0, 4.0], [0.0] * 4)
     proc = subprocess.Popen([sys.executable, "-m", "launch.publish_results", "course", str(tmp_path / "g"),
-                             "--window", "2", "--span", "2"], cwd=Path(__file__).resolve().parents[2], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                             "--window", "2", "--span", "2"], cwd=Path(__file__).resolve().parents[2],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     proc.stdout.close()
     try:
         _, err = proc.communicate(timeout=100)
