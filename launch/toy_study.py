@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from launch import spawn
+from launch.plots import smooth
 from agent_node.linear import CentralizedLinearDPDAC, LinearConfig, LinearDPDAC
 from swarm_tasks import make_env, optimal_reward
 from swarm_consensus.graph import metropolis_weights, n_links, sample_graph
@@ -111,14 +112,6 @@ def write_csv(path: Path, run: dict) -> None:
         w.writerow(COLUMNS)
         for row in zip(*(run[name] for name in COLUMNS)):
             w.writerow([int(row[0]), *(f"{x:.6g}" for x in row[1:])])
-
-
-def smooth(y: np.ndarray, window: int) -> np.ndarray:
-    """Trailing moving average (the first points average what there is)."""
-    c = np.cumsum(np.insert(y, 0, 0.0))
-    n = np.arange(1, len(y) + 1)
-    lo = np.maximum(0, n - window)
-    return (c[n] - c[lo]) / (n - lo)
 
 
 def plot(runs: dict[str, list[dict]], n_agents: int, threshold: float, out_png: Path, window: int) -> Path:
