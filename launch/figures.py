@@ -22,8 +22,9 @@ fig9   Figure 9 (J.6): DPDAC-ER and DPDAC on Formation-3D
 
 All figures share one folder (``--out``, default runs/paper) with the layout of ``run_experiment.py``,
 ``OUT/<task>/<algo>[+<variant>]/seed<k>/``, so a run two figures need (DPDAC-ER on Formation with the
-Table 2 settings is in figures 1, 5, 6 and 8) is run once. Each figure writes OUT/figures/<fig>.png and
-OUT/figures/<fig>_evaluation.md / .json.
+Table 2 settings is in figures 1, 5, 6 and 8) is run once. Each run is evaluated as it finishes, beside the next
+(RUN_DIR/evaluation.json, as ``run_experiment.py`` does), so a figure stopped halfway keeps the evaluations of
+the runs it finished. Each figure writes OUT/figures/<fig>.png and OUT/figures/<fig>_evaluation.md / .json.
 """
 from __future__ import annotations
 
@@ -159,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--config-dir", type=Path, default=None,
                         help="read DIR/<task>.json instead of the paper's table (agent_node/table2.py)")
     parser.add_argument("--parallel", type=int, default=1, metavar="K", help="runs at a time (default 1)")
-    parser.add_argument("--eval-episodes", type=int, default=10, metavar="K")
+    parser.add_argument("--eval-episodes", type=int, default=10, metavar="K",
+                        help="deterministic evaluation episodes per finished run (0: no evaluation)")
     parser.add_argument("--smooth", type=int, default=None, metavar="W", help="moving-average window of the plots")
     parser.add_argument("--progress-every", type=float, default=30.0, metavar="S")
     parser.add_argument("--plot-only", action="store_true", help="run nothing; plot and evaluate what is there")
@@ -168,14 +170,16 @@ def main(argv: list[str] | None = None) -> int:
     names = list(FIGURES) if "all" in args.figures else list(dict.fromkeys(args.figures))
     try:
         grids = {n: FIGURES[n].grid(args.seeds, args.out, args.sets, args.config_dir) for n in names}
-    except ValueError as err:   # ConfigError or an unknown algorithm
+        # each run is evaluated as it finishes, beside the next, so a figure stopped early keeps its evaluations
+        runners = {n: GridRunner(grids[n], parallel=args.parallel, progress_every=args.progress_every,
+                                 eval_episodes=args.eval_episodes) for n in names}
+    except ValueError as err:   # ConfigError, an unknown algorithm, a bad --parallel or --eval-episodes
         parser.error(str(err))
     status = 0
     fig_dir = args.out / "figures"
     for name in names:
-        fig, entries = FIGURES[name], grids[name]
+        fig, entries, runner = FIGURES[name], grids[name], runners[name]
         print(f"== {name}: {fig.title} ({len(entries)} runs)", flush=True)
-        runner = GridRunner(entries, parallel=args.parallel, progress_every=args.progress_every)
         if args.dry_run:
             for e, state, detail in runner.plan():
                 print(f"  {state:<9} {e.name:<50} {detail}")

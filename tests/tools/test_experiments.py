@@ -197,6 +197,19 @@ def test_figure_grids_share_runs_and_hold_the_paper_settings(tmp_path):
     assert [(e.task, e.algo, e.config["M"]) for e in fig9] == [("formation3d", "dpdac-er", 10), ("formation3d", "dpdac", 10)]
 
 
+
+@pytest.mark.parametrize("flags, reason", [(["--parallel", "0"], "--parallel must be >= 1"),
+                                           (["--eval-episodes", "-1"], "--eval-episodes must be >= 0")])
+def test_figures_rejects_a_bad_runner_flag_in_one_line_before_running(tmp_path, capsys, flags, reason):
+    # --eval-episodes reaches the runner, which evaluates each run as it finishes. --dry-run: were a flag let
+    # through, the test fails at once instead of starting the figure's runs
+    with pytest.raises(SystemExit) as stop:
+        figures.main(["fig7", "--seeds", "0", "--out", str(tmp_path), "--dry-run", *flags])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1].endswith(reason) and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
 # --- skip / resume on fixture run folders ------------------------------------------------------------------------
 def write_metrics(path: Path, episodes: int, seed: int = 0, ret0: float = -40.0, cost0: float = 6.0) -> None:
     rng = np.random.default_rng(seed)
