@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     names = list(FIGURES) if "all" in args.figures else list(dict.fromkeys(args.figures))
     try:
         grids = {n: FIGURES[n].grid(args.seeds, args.out, args.sets, args.config_dir) for n in names}
-        # each run is evaluated as it finishes, beside the next, so a figure stopped early keeps its evaluations
+        # the runners check --parallel and --eval-episodes before any figure starts
         runners = {n: GridRunner(grids[n], parallel=args.parallel, progress_every=args.progress_every,
                                  eval_episodes=args.eval_episodes) for n in names}
     except ValueError as err:   # ConfigError, an unknown algorithm, a bad --parallel or --eval-episodes

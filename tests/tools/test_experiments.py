@@ -197,7 +197,6 @@ def test_figure_grids_share_runs_and_hold_the_paper_settings(tmp_path):
     assert [(e.task, e.algo, e.config["M"]) for e in fig9] == [("formation3d", "dpdac-er", 10), ("formation3d", "dpdac", 10)]
 
 
-
 @pytest.mark.parametrize("flags, reason", [(["--parallel", "0"], "--parallel must be >= 1"),
                                            (["--eval-episodes", "-1"], "--eval-episodes must be >= 0")])
 def test_figures_rejects_a_bad_runner_flag_in_one_line_before_running(tmp_path, capsys, flags, reason):
@@ -209,6 +208,7 @@ def test_figures_rejects_a_bad_runner_flag_in_one_line_before_running(tmp_path, 
     err = capsys.readouterr().err
     assert err.strip().splitlines()[-1].endswith(reason) and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
 
 # --- skip / resume on fixture run folders ------------------------------------------------------------------------
 def write_metrics(path: Path, episodes: int, seed: int = 0, ret0: float = -40.0, cost0: float = 6.0) -> None:
