@@ -1,6 +1,6 @@
 """The grid runner: the grid's runs through run_swarm (python -m launch.run_swarm), ``parallel`` at a time,
 each finished run evaluated beside the next (python -m launch.evaluate), with one progress display and a
-clean stop on Ctrl-C."""
+clean stop on Ctrl-C (and on any error that ends the loop)."""
 from __future__ import annotations
 
 import datetime
@@ -238,6 +238,12 @@ class GridRunner:
             for e, _ in queue:
                 self.outcome[e.name], self.detail[e.name] = "interrupted", "not started"
             raise KeyboardInterrupt from None
+        except BaseException:
+            # anything else that ends the loop (a bug, a test's time limit) must not leave the runs behind:
+            # they live in their own sessions, so nothing else would stop them
+            self.say("[grid] stopped by an error: stopping the running runs (they write checkpoints)")
+            self._stop_all(running)
+            raise
         finally:
             for sig, handler in previous.items():
                 signal.signal(sig, handler)

@@ -299,6 +299,39 @@ def test_a_run_whose_evaluation_fails_is_one_reported_line_and_the_grid_goes_on(
         GridRunner([e], eval_episodes=-1)
 
 
+def test_a_grid_ended_by_an_error_stops_its_running_runs(tmp_path):
+    """Not only Ctrl-C: any exception out of the loop (here from the progress line; in a test, its time limit)
+    stops the runs, which live in their own sessions and would otherwise outlive the grid."""
+    import io
+    import sys
+    from launch import spawn
+
+    class Failing(GridRunner):
+        started: list = []
+
+        def _child(self, cmd, log):    # a real child in its own session, as run_swarm is, that waits for SIGINT
+            proc = spawn.start([sys.executable, "-c", "import time; time.sleep(120)"], log=log, own_session=True)
+            self.started.append(proc)
+            return proc
+
+        def progress(self, *args):
+            raise RuntimeError("progress failed")
+
+    e = make_entry("formation", "dpdac-er", 0, tmp_path, sets=["M=30"])
+    said = io.StringIO()
+    runner = Failing([e], stream=said, progress_every=0.0)
+    try:
+        with pytest.raises(RuntimeError, match="progress failed"):
+            runner.run()
+        proc, = runner.started
+        assert proc.poll() is not None                    # stopped, not left sleeping
+    finally:
+        for p in runner.started:                          # also when the test fails
+            spawn.kill_session(p)
+    assert runner.outcome == {"formation/dpdac-er/seed0": "interrupted"}
+    assert "[grid] stopped by an error" in said.getvalue()
+
+
 def test_progress_reads_the_tail_of_a_long_metrics_file(tmp_path):
     path = tmp_path / "metrics.csv"
     write_metrics(path, 3000)
