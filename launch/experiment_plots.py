@@ -295,7 +295,9 @@ def learning_curves(runs: Iterable[RunInfo] | Iterable[Path], out_png: Path, **k
 
 
 # --- the paper's figures (each takes its run folders and writes a PNG) ----------------------------------------
-def plot_figure1(runs, out_png: Path, smooth_window: int | None = None) -> Path:
+# Each names its lines its own way; ``style`` (other panels, a title) goes on to learning_curves, so that
+# publish_results draws a figure's λ plot with the same lines and names as the figure.
+def plot_figure1(runs, out_png: Path, smooth_window: int | None = None, **style) -> Path:
     """Figure 1: the paper's five algorithms on Aggregation, Swapping and Formation (the title counts the
     algorithms and tasks the runs hold, so a partial grid is not labelled as the whole figure)."""
     runs = as_runs(runs)
@@ -304,25 +306,25 @@ def plot_figure1(runs, out_png: Path, smooth_window: int | None = None) -> Path:
     what = f"{algos} algorithm{'s' if algos != 1 else ''} on {tasks} task{'s' if tasks != 1 else ''}"
     longest = max((len(r.metrics.get("episode", [])) for r in runs), default=0)
     return learning_curves(runs, out_png, smooth_window=smooth_window,
-                           title=f"Figure 1: learning curves of {what}, {longest:,} episodes")
+                           **{"title": f"Figure 1: learning curves of {what}, {longest:,} episodes", **style})
 
 
-def plot_communication(runs, out_png: Path, smooth_window: int | None = None) -> Path:
+def plot_communication(runs, out_png: Path, smooth_window: int | None = None, **style) -> Path:
     """Figure 5 (J.3): DPDAC-ER with sparse, all-to-all and no communication."""
     names = {"dpdac-er": "DPDAC-ER, sparse", "dpdac-er+graph=all": "DPDAC-ER, all-to-all",
              "dpdac-er+graph=none": "DPDAC-ER, no communication"}
     return learning_curves(runs, out_png, smooth_window=smooth_window, names=names,
-                           title="Figure 5: DPDAC-ER in three communication scenarios")
+                           **{"title": "Figure 5: DPDAC-ER in three communication scenarios", **style})
 
 
-def plot_thresholds(runs, out_png: Path, smooth_window: int | None = None) -> Path:
+def plot_thresholds(runs, out_png: Path, smooth_window: int | None = None, **style) -> Path:
     """Figure 6 (J.4): DPDAC-ER under different cost thresholds (each line with its own dashed b̄)."""
     runs = sorted(as_runs(runs), key=lambda r: r.threshold)   # one line (and colour) per b̄, in every task
     return learning_curves(runs, out_png, smooth_window=smooth_window, key=lambda r: f"DPDAC-ER, b̄ = {r.threshold:g}",
-                           title="Figure 6: DPDAC-ER under different cost thresholds")
+                           **{"title": "Figure 6: DPDAC-ER under different cost thresholds", **style})
 
 
-def plot_local_observation(runs, out_png: Path, smooth_window: int | None = None) -> Path:
+def plot_local_observation(runs, out_png: Path, smooth_window: int | None = None, **style) -> Path:
     """Figure 7 (J.5): DPDAC-ER-L (sparse and no communication) against DPDAC-ER and MASAC-Lag, N = 5."""
     names = {}
     runs = as_runs(runs)
@@ -331,19 +333,19 @@ def plot_local_observation(runs, out_png: Path, smooth_window: int | None = None
         base = ALGO_NAMES.get(r.algo, r.algo)
         names[r.label] = f"{base}, {comm}" if r.algo == "dpdac-er-local" else base
     return learning_curves(runs, out_png, smooth_window=smooth_window, names=names,
-                           title="Figure 7: local observation, Formation with N = 5")
+                           **{"title": "Figure 7: local observation, Formation with N = 5", **style})
 
 
-def plot_shaping(runs, out_png: Path, smooth_window: int | None = None) -> Path:
+def plot_shaping(runs, out_png: Path, smooth_window: int | None = None, **style) -> Path:
     """Figure 8 (J.6): DPDAC-ER against DAC-ER on the shaped reward r - w c for several w."""
     return learning_curves(runs, out_png, smooth_window=smooth_window,
-                           title="Figure 8: DPDAC-ER and DAC-ER with reward shaping r - w c")
+                           **{"title": "Figure 8: DPDAC-ER and DAC-ER with reward shaping r - w c", **style})
 
 
-def plot_formation3d(runs, out_png: Path, smooth_window: int | None = None) -> Path:
+def plot_formation3d(runs, out_png: Path, smooth_window: int | None = None, **style) -> Path:
     """Figure 9 (J.6): DPDAC-ER and DPDAC on Formation-3D."""
     return learning_curves(runs, out_png, smooth_window=smooth_window,
-                           title="Figure 9: DPDAC-ER and DPDAC on the 3D Formation task")
+                           **{"title": "Figure 9: DPDAC-ER and DPDAC on the 3D Formation task", **style})
 
 
 def main(argv: list[str] | None = None) -> int:

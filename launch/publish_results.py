@@ -22,7 +22,8 @@ running) is skipped with a line saying so; ``--partial`` copies it, and the tabl
                     for a figure of launch/figures.py with a plot (fig1[_...], fig5, fig6, fig7, fig8, fig9) is
                     drawn as that figure, e.g. fig6_20k/ as Figure 6 (a line and dashed b̄ per threshold)
     fig1_lambda.png where a folder's runs learn λ, <name>_lambda.png: λ (log scale) above the cost critics' Q̂_c
-                    that λ's step tests, with b dashed, for the runs whose metrics.csv has it
+                    that λ's step tests, with b dashed, for the runs whose metrics.csv has it (a figure's
+                    folder: its lines named and coloured as in the figure)
     fig3.png        Figure 3 style: the toy game of appendix H (results/toy/*.csv.xz, launch/toy_study.py)
     summary.json    the numbers of the tables below
     README.md       the blocks between ``<!-- generated:NAME -->`` and ``<!-- end:NAME -->`` (``fig1`` and the
@@ -370,14 +371,16 @@ def dual_threshold(run) -> float | None:
     return discounted_threshold(float(b_bar), float(learner["gamma"]), int(run_cfg["episode_length"]))
 
 
-def lambda_curves(runs: list, out_png: Path, what: str, smooth_window: int | None = None) -> Path:
+def lambda_curves(runs: list, out_png: Path, what: str, smooth_window: int | None = None,
+                  plot=learning_curves) -> Path:
     """The dual variable of the runs that learn λ: λ over the episodes, and, where metrics.csv has it, the cost
-    critics' Q̂_c on the dual step's batches against b (λ rises while Q̂_c is above b, falls while below)."""
+    critics' Q̂_c on the dual step's batches against b (λ rises while Q̂_c is above b, falls while below).
+    ``plot``: a figure's plot (launch/experiment_plots.py), so that its lines are named as in the figure."""
     panels = dual_panels(dual_threshold)
     if not any(has_column(r, panels[1].column) for r in runs):
         panels = panels[:1]
-    return learning_curves(runs, out_png, smooth_window=smooth_window, panels=panels,
-                           title=f"{what}: λ and the Q̂_c its step tests")
+    return plot(runs, out_png, smooth_window=smooth_window, panels=panels,
+                title=f"{what}: λ and the Q̂_c its step tests")
 
 
 def moving_mean(values: np.ndarray, window: int) -> np.ndarray:
@@ -577,15 +580,16 @@ def report(results: Path, smooth_window: int | None = None, say=print) -> dict:
             # a folder named for one of the paper's figures (up to the first "_": fig1/, fig1_20k/, fig6_20k/)
             # is drawn with that figure's plot in launch/figures.py
             figure = FIGURES.get(folder.name.split("_")[0])
-            if figure and figure.plot:
-                figure.plot(runs, results / f"{folder.name}.png", smooth_window=smooth_window)
-            else:
+            plot = figure.plot if figure and figure.plot else learning_curves
+            if plot is learning_curves:
                 learning_curves(runs, results / f"{folder.name}.png", smooth_window=smooth_window,
                                 title=f"results/{folder.name} (mean ± std over seeds)")
+            else:
+                plot(runs, results / f"{folder.name}.png", smooth_window=smooth_window)
             dual = [r for r in runs if learns_lambda(r)]
             if dual:
                 dual_png = results / f"{folder.name}_lambda.png"
-                lambda_curves(dual, dual_png, f"results/{folder.name}", smooth_window)
+                lambda_curves(dual, dual_png, f"results/{folder.name}", smooth_window, plot=plot)
                 say(f"{dual_png}: λ and Q̂_c of {len(dual)} runs")
             summary[folder.name] = rows
             text = replace_block(text, folder.name, runs_markdown(rows))

@@ -17,7 +17,7 @@ from launch.csv_store import open_csv
 import numpy as np
 
 from launch.experiment_plots import dual_panels, figure_learning_curves, find_runs
-from launch.publish_results import collect, course, dual_threshold, learns_lambda, main, report
+from launch.publish_results import collect, course, dual_threshold, lambda_curves, learns_lambda, main, report
 from launch.toy_study import COLUMNS
 
 pytestmark = pytest.mark.timeout(120)
@@ -313,10 +313,11 @@ def test_runs_of_several_tasks_get_a_table_per_task(tmp_path):
 def test_a_folder_named_for_figure_6_or_7_is_drawn_as_that_figure(tmp_path):
     from launch.experiment_plots import plot_local_observation, plot_thresholds
     grid = tmp_path / "runs"
-    for b_bar, cost in ((0.0, 0.5), (5.0, 4.0)):       # Figure 6: DPDAC-ER on Swapping, b̄ = 0 and 5
-        d = fake_run(grid, "swapping", f"dpdac-er+b_bar={b_bar:g}", 0, 10, 0.0, cost)
+    # Figure 6: DPDAC-ER on Swapping with Table 2's b̄ = 0 (no variant, as results/fig6_20k holds it) and b̄ = 5
+    for b_bar, cost, label in ((0.0, 0.5, "dpdac-er"), (5.0, 4.0, "dpdac-er+b_bar=5")):
+        d = fake_run(grid, "swapping", label, 0, 10, 0.0, cost)
         exp = json.loads((d / "experiment.json").read_text())
-        exp.update(algo="dpdac-er", label=f"dpdac-er+b_bar={b_bar:g}", overrides={"b_bar": b_bar})
+        exp.update(algo="dpdac-er", label=label, overrides={"b_bar": b_bar} if b_bar else {})
         exp["config"]["b_bar"] = b_bar
         (d / "experiment.json").write_text(json.dumps(exp))
     collect([grid], tmp_path / "results" / "fig6_20k", say=lambda *_: None)
@@ -324,7 +325,7 @@ def test_a_folder_named_for_figure_6_or_7_is_drawn_as_that_figure(tmp_path):
     shutil.copytree(tmp_path / "results" / "fig6_20k", tmp_path / "results" / "other")
     rows = report(tmp_path / "results", say=lambda *_: None)["fig6_20k"]
     assert [(r["label"], r["cost_threshold"], r["holds"]) for r in rows] == \
-        [("dpdac-er+b_bar=0", 0.0, False), ("dpdac-er+b_bar=5", 5.0, True)]
+        [("dpdac-er", 0.0, False), ("dpdac-er+b_bar=5", 5.0, True)]
     # each PNG is the one its figure's own plot function draws from the same files, and they differ from the
     # generic learning curves that any other folder gets
     for name, plot in (("fig6_20k", plot_thresholds), ("fig7_20k", plot_local_observation)):
@@ -332,6 +333,13 @@ def test_a_folder_named_for_figure_6_or_7_is_drawn_as_that_figure(tmp_path):
         assert (tmp_path / "results" / f"{name}.png").read_bytes() == expected.read_bytes(), name
     pngs = {n: (tmp_path / "results" / f"{n}.png").read_bytes() for n in ("fig6_20k", "fig7_20k", "other")}
     assert len(set(pngs.values())) == 3
+    # the λ plot names its lines as the figure does (b̄ = 0 and b̄ = 5), not by the generic labels (DPDAC-ER for
+    # Table 2's run)
+    fig6 = find_runs([tmp_path / "results" / "fig6_20k"])
+    named = lambda_curves(fig6, tmp_path / "named.png", "results/fig6_20k", plot=plot_thresholds)
+    generic = lambda_curves(fig6, tmp_path / "generic.png", "results/fig6_20k")
+    assert (tmp_path / "results" / "fig6_20k_lambda.png").read_bytes() == named.read_bytes()
+    assert named.read_bytes() != generic.read_bytes()
 
 
 def course_run(grid: Path, costs: list[float], returns: list[float]) -> Path:
